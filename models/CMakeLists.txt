@@ -1,5 +1,5 @@
 add_library(loom_models STATIC cond_unet1d.cpp diffusion/noise_scheduler.cpp normalizer.cpp
-  policy/diffusion_policy.cpp)
+  policy/diffusion_policy.cpp policy/obs_encoder.cpp policy/encoders.cpp)
 target_link_libraries(loom_models PUBLIC loom_ops loom_graph loom_common nlohmann_json::nlohmann_json PRIVATE loom_warnings)
 
 # Benchmarks: separate programs, never timed assertions in tests.

@@ -14,12 +14,15 @@ struct PolicyRunner::Impl {
   std::int64_t                   step = 0;
   int                            batch;
   TbbParallel                    par;
-  graph::Graph                   g;
+  graph::Graph                   g, g_enc;
   models::DenoiserGraph          den;
-  graph::ParamStore              ps;
-  std::unique_ptr<graph::Program> prog;
+  models::ObsEncoderGraph        enc;
+  graph::ParamStore              ps, ps_enc;
+  std::unique_ptr<graph::Program> prog, prog_enc;
+  std::unique_ptr<ObsFeeder>     feeder;
+  std::vector<std::int64_t>      rows;
   models::NoiseScheduler         sched;
-  std::vector<float>             x, next, noise, cond;
+  std::vector<float>             x, next, noise;
 
   Impl(const std::filesystem::path& path, int b, int threads, bool use_ema)
       : batch(b), par(threads), sched(models::NoiseSchedulerConfig{}) {
@@ -40,23 +43,34 @@ struct PolicyRunner::Impl {
     sched = models::NoiseScheduler(cfg.scheduler);
     if (auto s = file.metadata.find("step"); s != file.metadata.end()) step = std::stoll(s->second);
 
+    auto load = [&](graph::ParamStore& store, graph::Graph& graph) {
+      store.init_from(graph, 0);
+      for (auto& e : store) {
+        const graph::SafeTensor* t = use_ema ? file.find("ema." + e.name) : nullptr;
+        if (t == nullptr) t = file.find(e.name);
+        if (t == nullptr) fail("{}: missing tensor '{}'", path.string(), e.name);
+        if (t->shape != e.shape) fail("{}: tensor '{}' has the wrong shape", path.string(), t->name);
+        std::copy(t->data.begin(), t->data.end(), e.value.data());
+      }
+    };
+    enc = models::build_obs_encoder(g_enc, cfg, b);
+    g_enc.mark_output(enc.cond);
+    load(ps_enc, g_enc);
+    prog_enc = std::make_unique<graph::Program>(g_enc, std::vector<graph::Tensor>{enc.cond}, ps_enc,
+                                                graph::CompileOptions{.workers = threads});
+    feeder = std::make_unique<ObsFeeder>(cfg, enc, norm.fields());
+    rows.resize(static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.n_obs_steps));
+    for (std::size_t i = 0; i < rows.size(); ++i) rows[i] = static_cast<std::int64_t>(i);
+
     den = models::build_denoiser(g, cfg, b);
     g.mark_output(den.eps_hat);
-    ps.init_from(g, 0);
-    for (auto& e : ps) {
-      const graph::SafeTensor* t = use_ema ? file.find("ema." + e.name) : nullptr;
-      if (t == nullptr) t = file.find(e.name);
-      if (t == nullptr) fail("{}: missing tensor '{}'", path.string(), e.name);
-      if (t->shape != e.shape) fail("{}: tensor '{}' has the wrong shape", path.string(), t->name);
-      std::copy(t->data.begin(), t->data.end(), e.value.data());
-    }
+    load(ps, g);
     prog = std::make_unique<graph::Program>(g, std::vector<graph::Tensor>{den.eps_hat}, ps,
                                             graph::CompileOptions{.workers = threads});
     const std::size_t n = static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.horizon * cfg.action_dim);
     x.resize(n);
     next.resize(n);
     noise.resize(n);
-    cond.resize(static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.global_cond_dim()));
   }
 };
 
@@ -67,6 +81,7 @@ PolicyRunner::~PolicyRunner() = default;
 const models::PolicyConfig& PolicyRunner::config() const { return impl_->cfg; }
 int                         PolicyRunner::batch() const { return impl_->batch; }
 std::int64_t                PolicyRunner::train_step() const { return impl_->step; }
+bool                        PolicyRunner::needs_images() const { return impl_->cfg.uses_images(); }
 
 void PolicyRunner::set_sampler(const std::string& sampler, int steps) {
   auto c = impl_->cfg;
@@ -75,16 +90,28 @@ void PolicyRunner::set_sampler(const std::string& sampler, int steps) {
   impl_->cfg            = models::PolicyConfig::from_json(c.to_json(), "sampler override");
 }
 
-void PolicyRunner::act(std::span<const float> obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
+void PolicyRunner::act(const ObsHistory& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
   Impl&             m  = *impl_;
   const auto&       c  = m.cfg;
   const std::size_t b  = static_cast<std::size_t>(m.batch);
-  const std::size_t od = static_cast<std::size_t>(c.obs_dim), ad = static_cast<std::size_t>(c.action_dim);
+  const std::size_t ad = static_cast<std::size_t>(c.action_dim);
   const std::size_t to = static_cast<std::size_t>(c.n_obs_steps), ta = static_cast<std::size_t>(c.n_action_steps);
-  LOOM_CHECK(obs.size() == b * to * od, "act: obs must be [{}, {}, {}], got {} values", b, to, od, obs.size());
+  const std::size_t rows = b * to;
+  auto expect = [&](bool needed, std::size_t got, std::size_t per_row, const char* what) {
+    if (needed && got != rows * per_row)
+      fail("act: {} must be [{}, {}, {}], got {} values", what, b, to, per_row, got);
+  };
+  expect(m.feeder->needed_at_inference("state"), obs.state.size(), static_cast<std::size_t>(c.obs_dim), "state");
+  expect(m.feeder->needed_at_inference("agent_pos"), obs.agent_pos.size(), static_cast<std::size_t>(c.agent_dim), "agent_pos");
+  expect(m.feeder->needed_at_inference("image"), obs.images.size(),
+         static_cast<std::size_t>(obs.image_size) * static_cast<std::size_t>(obs.image_size) * 3, "images");
   LOOM_CHECK(actions.size() == b * ta * ad, "act: actions must be [{}, {}, {}]", b, ta, ad);
-  m.norm.obs.normalize(obs, m.cond);  // [B, To * obs_dim], flattened per sample as in training
-  std::copy(m.cond.begin(), m.cond.end(), m.prog->input(m.den.cond).begin());
+  // Encoder once per call (centre crops, inference masks), then the condition into the denoiser.
+  m.feeder->fill(*m.prog_enc, ObsRows{obs.state, obs.agent_pos, obs.images, obs.image_size}, m.rows,
+                 /*training=*/false, nullptr);
+  m.prog_enc->run(m.par);
+  const auto cond = m.prog_enc->value(m.enc.cond);
+  std::copy(cond.begin(), cond.end(), m.prog->input(m.den.cond).begin());
 
   graph::Rng rng = graph::Rng(seed).split("sample").split(call);
   for (float& v : m.x) v = rng.normal();

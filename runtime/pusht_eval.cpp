@@ -29,12 +29,14 @@ PushTEvalResult evaluate_pusht(PolicyRunner& policy, const PushTEvalConfig& cfg,
   const auto& pc = policy.config();
   const auto  n  = cfg.test_seeds.size() + cfg.train_seeds.size();
   if (policy.batch() != static_cast<int>(n)) fail("policy batch {} != {} evaluation episodes", policy.batch(), n);
-  if (pc.obs_dim != 20 || pc.action_dim != 2)
-    fail("PushT evaluation needs a state policy with obs_dim 20 and action_dim 2 (got {} and {})", pc.obs_dim, pc.action_dim);
+  if (pc.obs_dim != 20 || pc.action_dim != 2 || pc.agent_dim != 2)
+    fail("PushT evaluation needs a policy with obs_dim 20, agent_dim 2 and action_dim 2 (got {}, {} and {})", pc.obs_dim,
+         pc.agent_dim, pc.action_dim);
   const ActionSource source{pc.n_obs_steps, pc.n_action_steps,
-                            [&](std::span<const float> obs, std::span<float> actions, std::uint64_t call) {
+                            [&](const ObsHistory& obs, std::span<float> actions, std::uint64_t call) {
                               policy.act(obs, actions, cfg.sample_seed, call);
-                            }};
+                            },
+                            policy.needs_images()};
   return evaluate_pusht(source, cfg, observer);
 }
 
@@ -47,18 +49,44 @@ PushTEvalResult evaluate_pusht(const ActionSource& source, const PushTEvalConfig
   const auto t0 = std::chrono::steady_clock::now();
 
   envs::pusht::PushTConfig ec;
-  ec.max_steps = cfg.max_steps;
+  ec.max_steps    = cfg.max_steps;
+  ec.render_image = source.needs_images;
   envs::Batch<envs::pusht::PushT> batch(ec, n);
   reset_all(batch, seeds);
 
   const std::size_t to = static_cast<std::size_t>(source.n_obs_steps), od = 20,
                     ta = static_cast<std::size_t>(source.n_action_steps);
+  constexpr std::size_t kImage = 96 * 96 * 3;
   const auto        kp = batch.buffers().field<float>("keypoints");  // [N, 20]
   const auto        cov = batch.buffers().field<float>("coverage");  // [N, 1]
   const auto        st = batch.buffers().field<float>("state");      // [N, 5]
-  std::vector<float> hist(static_cast<std::size_t>(n) * to * od);    // [N, To, 20], oldest first
-  for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i)
-    for (std::size_t k = 0; k < to; ++k) std::copy_n(kp.begin() + static_cast<std::ptrdiff_t>(i * od), od, hist.begin() + static_cast<std::ptrdiff_t>((i * to + k) * od));
+  std::span<const std::uint8_t> img;                                  // [N, 96, 96, 3]
+  if (source.needs_images) img = batch.buffers().field<std::uint8_t>("image");
+  std::vector<float>        hist(static_cast<std::size_t>(n) * to * od);  // [N, To, 20], oldest first
+  std::vector<float>        agent(static_cast<std::size_t>(n) * to * 2);  // [N, To, 2]
+  std::vector<std::uint8_t> images(source.needs_images ? static_cast<std::size_t>(n) * to * kImage : 0);
+  // Appends env i's current observation as the newest step (k = To - 1 after shifting the rest).
+  auto push_obs = [&](std::size_t i, bool fill_all) {
+    for (std::size_t k = fill_all ? 0 : to - 1; k < to; ++k) {
+      if (!fill_all && k == to - 1 && to > 1) {
+        std::copy(hist.begin() + static_cast<std::ptrdiff_t>((i * to + 1) * od), hist.begin() + static_cast<std::ptrdiff_t>((i + 1) * to * od),
+                  hist.begin() + static_cast<std::ptrdiff_t>(i * to * od));
+        std::copy(agent.begin() + static_cast<std::ptrdiff_t>((i * to + 1) * 2), agent.begin() + static_cast<std::ptrdiff_t>((i + 1) * to * 2),
+                  agent.begin() + static_cast<std::ptrdiff_t>(i * to * 2));
+        if (!images.empty())
+          std::copy(images.begin() + static_cast<std::ptrdiff_t>((i * to + 1) * kImage),
+                    images.begin() + static_cast<std::ptrdiff_t>((i + 1) * to * kImage),
+                    images.begin() + static_cast<std::ptrdiff_t>(i * to * kImage));
+      }
+      std::copy_n(kp.begin() + static_cast<std::ptrdiff_t>(i * od), od, hist.begin() + static_cast<std::ptrdiff_t>((i * to + k) * od));
+      std::copy_n(st.begin() + static_cast<std::ptrdiff_t>(i * 5), 2, agent.begin() + static_cast<std::ptrdiff_t>((i * to + k) * 2));
+      if (!images.empty())
+        std::copy_n(img.begin() + static_cast<std::ptrdiff_t>(i * kImage), kImage,
+                    images.begin() + static_cast<std::ptrdiff_t>((i * to + k) * kImage));
+    }
+  };
+  for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) push_obs(i, /*fill_all=*/true);
+  const ObsHistory history{hist, agent, images, source.needs_images ? 96 : 0};
 
   PushTEvalResult r;
   r.episodes.resize(static_cast<std::size_t>(n));
@@ -72,7 +100,7 @@ PushTEvalResult evaluate_pusht(const ActionSource& source, const PushTEvalConfig
   std::vector<float> plan(static_cast<std::size_t>(n) * ta * 2), act(static_cast<std::size_t>(n) * 2);
   int                step = 0;
   for (std::uint64_t call = 0; step < cfg.max_steps; ++call) {
-    source.act(hist, plan, call);
+    source.act(history, plan, call);
     for (std::size_t k = 0; k < ta && step < cfg.max_steps; ++k, ++step) {
       for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
         // A finished env holds its agent still (its score is final; stepping keeps the batch whole).
@@ -92,10 +120,7 @@ PushTEvalResult evaluate_pusht(const ActionSource& source, const PushTEvalConfig
           done[i]   = true;
         }
         if (batch.failed()[i]) done[i] = true;
-        // Shift the observation history: drop the oldest, append the newest.
-        std::copy(hist.begin() + static_cast<std::ptrdiff_t>((i * to + 1) * od), hist.begin() + static_cast<std::ptrdiff_t>((i + 1) * to * od),
-                  hist.begin() + static_cast<std::ptrdiff_t>(i * to * od));
-        std::copy_n(kp.begin() + static_cast<std::ptrdiff_t>(i * od), od, hist.begin() + static_cast<std::ptrdiff_t>((i * to + to - 1) * od));
+        push_obs(i, /*fill_all=*/false);  // drop the oldest step, append the newest
       }
       if (observer) observer(step, st, act);
     }

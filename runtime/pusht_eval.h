@@ -43,12 +43,15 @@ struct PushTEvalResult {
 // applied ([N, 2]), e.g. to render videos.
 using StepObserver = std::function<void(int step, std::span<const float> states, std::span<const float> actions)>;
 
-// What acts in an evaluation: given the observation history [N, To, 20] (oldest first; raw px)
-// and the replanning call's index, writes [N, Ta, 2] target actions (px).
+// What acts in an evaluation: given the observation history (oldest first; raw px; state
+// [N, To, 20] keypoints + agent, agent_pos [N, To, 2] and, with needs_images, the rendered
+// observation images [N, To, 96, 96, 3]) and the replanning call's index, writes [N, Ta, 2]
+// target actions (px).
 struct ActionSource {
-  int n_obs_steps    = 2;
-  int n_action_steps = 8;
-  std::function<void(std::span<const float> obs, std::span<float> actions, std::uint64_t call)> act;
+  int  n_obs_steps    = 2;
+  int  n_action_steps = 8;
+  std::function<void(const ObsHistory& obs, std::span<float> actions, std::uint64_t call)> act;
+  bool needs_images   = false;
 };
 
 PushTEvalResult evaluate_pusht(const ActionSource& source, const PushTEvalConfig& cfg,

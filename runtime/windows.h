@@ -27,6 +27,13 @@ struct WindowConfig {
 // All windows of episodes given by their exclusive end rows (DP's episode_ends), in DP's order.
 std::vector<Window> make_windows(std::span<const std::int64_t> episode_ends, const WindowConfig& cfg);
 
+// The data row that step k (0 <= k < horizon) of window w reads, with the edge repetition.
+inline std::int64_t window_row(const Window& w, int k) {
+  if (k < w.sample_start) return w.buffer_start;
+  if (k >= w.sample_end) return w.buffer_end - 1;
+  return w.buffer_start + (k - w.sample_start);
+}
+
 // Copies one window of `data` ([rows, row_elements]) into
 // out ([horizon, row_elements]), padding by edge repetition.
 void gather_window(const Window& w, int horizon, std::span<const float> data, std::size_t row_elements,

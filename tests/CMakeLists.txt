@@ -49,3 +49,4 @@ loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp LIBS loom_clot
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
               envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common)
+loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)

@@ -29,6 +29,7 @@ struct TrainOptions {
   std::int64_t  checkpoint_every = 0;
   std::string   out;
   bool          resume = false;
+  std::string   normalize_on = "all";
 };
 
 // A preset name, or a JSON file {"policy": {...}, "train": {...}} (e.g. a run's config.json).
@@ -76,8 +77,15 @@ void run_train(const TrainOptions& o) {
   } else {
     demos = reader.demos();
   }
-  const auto ds   = reader.read(demos, {"actions", "obs/keypoint", "obs/state"});
-  const auto data = runtime::pusht_state_training_data(ds);
+  std::vector<std::string> keys = {"actions", "obs/keypoint", "obs/state"};
+  if (policy.uses_images()) keys.push_back("obs/img");
+  const auto ds   = reader.read(demos, keys);
+  auto       data = runtime::pusht_training_data(ds, policy.uses_images());
+  if (o.normalize_on == "all") {
+    // DP fits its normalizers on the whole replay buffer, training episodes or not (pusht.md 2.4).
+    const auto all   = reader.read(reader.demos(), {"actions", "obs/keypoint", "obs/state"});
+    data.normalizers = runtime::fit_normalizers(runtime::pusht_training_data(all, false));
+  }
   spdlog::info("training {} policy on {} demos ({} steps of data) from {}", policy.regime, demos.size(), data.rows(),
                o.dataset);
 
@@ -109,6 +117,9 @@ RunFn add_train_command(CLI::App& root) {
   cmd->add_option("--checkpoint-every", opt->checkpoint_every, "Steps between checkpoints")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--out", opt->out, "Run directory")->required();
   cmd->add_flag("--resume", opt->resume, "Continue the run in --out from its checkpoint");
+  cmd->add_option("--normalize-on", opt->normalize_on,
+                  "Fit the min-max normalizers on all demonstrations of the dataset (DP) or only the training ones")
+      ->check(CLI::IsMember({"all", "train"}))->capture_default_str();
   return [opt] { run_train(*opt); };
 }
 

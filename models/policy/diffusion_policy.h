@@ -3,9 +3,16 @@
 // with DDPM or DDIM. Timing as every PushT config (pusht.md 3.1): horizon 16, 2 observation steps,
 // 8 executed actions (indices 1..8 of the 16).
 //
-// Regimes (issue 5): "state" conditions the U-Net directly on the low-dim observation of the last
-// 2 steps (keypoints + agent, 20 values each; global_cond 40), as DP's low-dim U-Net policy.
-// "image" and "privileged" need the image encoder and the fusion block (not built yet).
+// Regimes (issue 5), each an observation encoder in front of the same denoiser (obs_encoder.h):
+// - "state": the low-dim observation of the last 2 steps (keypoints + agent, 20 values each) is the
+//   global condition (40), as DP's low-dim U-Net policy;
+// - "image": DP's image encoder (ResNet-18-GN, spatial softmax, Linear 64 + ReLU) on 84x84 crops of
+//   each step's image, with the normalized agent position: 66 per step, 132 for 2 steps;
+// - "privileged": the fusion block: per modality an encoder to d_model tokens per step (image:
+//   ResNet features + agent position; state: an MLP of the 20-D state), modality and step
+//   embeddings, a shared transformer encoder, flattened as the condition. Modalities marked
+//   absent_at_inference (state, by default) are dropped while training (rate 0.37) and zero at
+//   inference, so the policy needs only images and the agent position at test time.
 #pragma once
 
 #include <nlohmann/json.hpp>
@@ -19,19 +26,50 @@
 
 namespace loom::models {
 
+// DP's robomimic image encoder (pusht.md 3.3), width and size configurable for CPU configs.
+struct ImageEncoderConfig {
+  int         width       = 64;                 // ResNet-18 stem channels (stages x1, x2, x4, x8)
+  int         image_size  = 96;                 // raw observation side (px)
+  int         crop        = 84;                 // random crop in training, centre crop at inference (px)
+  std::string pool        = "spatial_softmax";  // spatial_softmax (DP) | global_avg (the PyTorch peer)
+  int         keypoints   = 32;                 // spatial-softmax keypoints
+  int         feature_dim = 64;                 // Linear after the pooling, then ReLU
+};
+
+// One modality of the fusion block; `name` picks a registered encoder (obs_encoder.h).
+struct ModalityConfig {
+  std::string name;                          // "image" | "state"
+  double      dropout             = 0.0;     // training probability of dropping its features
+  std::string dropout_mode        = "modality";  // modality: a sample's whole block; element: each value
+  bool        absent_at_inference = false;   // features are zero at inference (never observed)
+};
+
+struct FusionConfig {
+  int                         d_model   = 128;  // token width
+  int                         heads     = 4;
+  int                         layers    = 2;    // pre-LayerNorm transformer encoder layers
+  int                         ffn_dim   = 512;
+  std::vector<int>            state_mlp = {256};  // hidden widths of the state encoder MLP
+  std::vector<ModalityConfig> modalities = {{"image", 0.0, "modality", false}, {"state", 0.37, "modality", true}};
+};
+
 struct PolicyConfig {
-  std::string          regime              = "state";  // state (image, privileged: not yet)
+  std::string          regime              = "state";  // state | image | privileged
   int                  horizon             = 16;       // predicted actions per sample (Tp)
   int                  n_obs_steps         = 2;        // observation steps conditioned on (To)
   int                  n_action_steps      = 8;        // actions executed per call (Ta)
   int                  action_dim          = 2;        // PushT: target x, y (px)
-  int                  obs_dim             = 20;       // state regime: 9 keypoints + agent (px)
-  CondUnet1dConfig     unet;                           // global_cond_dim = n_obs_steps * obs_dim
+  int                  obs_dim             = 20;       // low-dim state: 9 keypoints + agent (px)
+  int                  agent_dim           = 2;        // agent position beside the image (px)
+  ImageEncoderConfig   image;                          // image and privileged regimes
+  FusionConfig         fusion;                         // privileged regime
+  CondUnet1dConfig     unet;                           // global_cond_dim() wide condition
   NoiseSchedulerConfig scheduler;
   std::string          sampler             = "ddpm";   // ddpm | ddim
   int                  num_inference_steps = 100;
 
-  int            global_cond_dim() const { return n_obs_steps * obs_dim; }
+  bool           uses_images() const { return regime != "state"; }
+  int            global_cond_dim() const;
   nlohmann::json to_json() const;
   // Parses and validates (unknown keys are an error naming them; `what` names the source).
   static PolicyConfig from_json(const nlohmann::json& j, const std::string& what);
@@ -42,9 +80,12 @@ struct PolicyConfig {
 PolicyConfig policy_preset(const std::string& name, const std::string& regime);
 
 // The denoiser's graph at a fixed batch: eps_hat = unet(noisy [B, Tp, A], t [B], cond [B, D]).
+// Without `cond` given, the condition is a graph input (inference: the observation encoder runs
+// once per call in its own program); training passes the encoder's output.
 struct DenoiserGraph {
   graph::Tensor noisy, timestep, cond, eps_hat;
 };
-DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch);
+DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch,
+                             graph::Tensor cond = {});
 
 }  // namespace loom::models

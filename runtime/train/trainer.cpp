@@ -59,7 +59,7 @@ TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& w
   return c;
 }
 
-TrainingData pusht_state_training_data(const envs::Dataset& ds) {
+TrainingData pusht_training_data(const envs::Dataset& ds, bool images) {
   TrainingData d;
   d.obs_dim      = 20;
   d.action_dim   = 2;
@@ -72,21 +72,47 @@ TrainingData pusht_state_training_data(const envs::Dataset& ds) {
   act.expect(envs::DType::f32, {2}, "actions");
   const auto rows = static_cast<std::size_t>(d.rows());
   d.obs.resize(rows * 20);
+  d.agent_pos.resize(rows * 2);
   for (std::size_t r = 0; r < rows; ++r) {
     for (int k = 0; k < 18; ++k) d.obs[r * 20 + static_cast<std::size_t>(k)] = kp.f32()[r * 18 + static_cast<std::size_t>(k)];
-    d.obs[r * 20 + 18] = st.f32()[r * 5 + 0];
-    d.obs[r * 20 + 19] = st.f32()[r * 5 + 1];
+    d.obs[r * 20 + 18] = d.agent_pos[r * 2 + 0] = st.f32()[r * 5 + 0];
+    d.obs[r * 20 + 19] = d.agent_pos[r * 2 + 1] = st.f32()[r * 5 + 1];
   }
   d.actions.assign(act.f32().begin(), act.f32().end());
+  if (images) {
+    const auto img = ds.concat("obs/img");
+    img.expect(envs::DType::u8, {96, 96, 3}, "obs/img");
+    d.image_size = 96;
+    d.images.assign(img.u8().begin(), img.u8().end());
+  }
   return d;
 }
 
-nlohmann::json PolicyNormalizers::to_json() const { return {{"obs", obs.to_json()}, {"action", action.to_json()}}; }
+PolicyNormalizers fit_normalizers(const TrainingData& data) {
+  PolicyNormalizers n{models::FieldNormalizer::fit_limits(data.obs, data.obs_dim),
+                      models::FieldNormalizer::fit_limits(data.actions, data.action_dim), std::nullopt};
+  if (!data.agent_pos.empty()) n.agent_pos = models::FieldNormalizer::fit_limits(data.agent_pos, 2);
+  return n;
+}
+
+nlohmann::json PolicyNormalizers::to_json() const {
+  nlohmann::json j = {{"obs", obs.to_json()}, {"action", action.to_json()}};
+  if (agent_pos) j["agent_pos"] = agent_pos->to_json();
+  return j;
+}
 
 PolicyNormalizers PolicyNormalizers::from_json(const nlohmann::json& j, const std::string& what) {
   if (!j.contains("obs") || !j.contains("action")) fail("{}: normalizer needs 'obs' and 'action'", what);
-  return {models::FieldNormalizer::from_json(j["obs"], what + ".obs"),
-          models::FieldNormalizer::from_json(j["action"], what + ".action")};
+  PolicyNormalizers n{models::FieldNormalizer::from_json(j["obs"], what + ".obs"),
+                      models::FieldNormalizer::from_json(j["action"], what + ".action"), std::nullopt};
+  if (j.contains("agent_pos")) n.agent_pos = models::FieldNormalizer::from_json(j["agent_pos"], what + ".agent_pos");
+  return n;
+}
+
+FieldNormalizers PolicyNormalizers::fields() const {
+  FieldNormalizers f{{"state", obs}};
+  if (agent_pos) f.emplace("agent_pos", *agent_pos);
+  return f;
 }
 
 namespace {
@@ -124,6 +150,8 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   LOOM_CHECK(data.obs_dim == policy.obs_dim && data.action_dim == policy.action_dim,
              "training data has obs {} / action {} dims, policy wants {} / {}", data.obs_dim, data.action_dim,
              policy.obs_dim, policy.action_dim);
+  if (policy.uses_images() && data.images.empty())
+    fail("the {} regime trains on images, but the training data has none (load obs/img)", policy.regime);
   fs::create_directories(run_dir);
   const int threads = tc.threads > 0 ? tc.threads : max_threads();
   const TbbParallel par(threads);
@@ -135,16 +163,17 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   if (windows.size() < static_cast<std::size_t>(tc.batch_size))
     fail("only {} training windows for batch size {}: use fewer --batch or more demonstrations", windows.size(),
          tc.batch_size);
-  PolicyNormalizers norm{models::FieldNormalizer::fit_limits(data.obs, data.obs_dim),
-                         models::FieldNormalizer::fit_limits(data.actions, data.action_dim)};
-  std::vector<float> obs_n(data.obs.size()), act_n(data.actions.size());
-  norm.obs.normalize(data.obs, obs_n);
+  const PolicyNormalizers norm = data.normalizers ? *data.normalizers : fit_normalizers(data);
+  std::vector<float>      act_n(data.actions.size());
   norm.action.normalize(data.actions, act_n);
 
-  // Graph: denoiser + MSE + gradients.
+  // Graph: observation encoder + denoiser + MSE + gradients.
   const std::int64_t   b = tc.batch_size;
   graph::Graph         g;
-  const auto           den    = models::build_denoiser(g, policy, b);
+  const auto           enc    = models::build_obs_encoder(g, policy, b);
+  const auto           den    = models::build_denoiser(g, policy, b, enc.cond);
+  const ObsFeeder      feeder(policy, enc, norm.fields());
+  const ObsRows        obs_src = data.obs_rows();
   const graph::Tensor  target = g.input("target_noise", {b, policy.horizon, policy.action_dim});
   const graph::Tensor  loss   = ops::mse_loss(den.eps_hat, target);
   const auto           params = g.params();
@@ -167,8 +196,10 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
     graph::Checkpoint ck{.params = &ps, .opt = &opt, .ema = tc.ema ? &ema : nullptr};
     load_checkpoint(ckpt_path, ck);
     const auto saved = nlohmann::json::parse(ck.config);
-    if (saved.at("policy") != run_config.at("policy") || saved.at("train") != run_config.at("train"))
-      fail("{}: its policy/train config differs from this run's; resume needs the same config", ckpt_path.string());
+    if (saved.at("policy") != run_config.at("policy") || saved.at("train") != run_config.at("train") ||
+        saved.at("normalizer") != run_config.at("normalizer"))
+      fail("{}: its policy/train config or normalizer differs from this run's; resume needs the same config and data",
+           ckpt_path.string());
     step = ck.step;
     truncate_metrics(metrics, step);
     spdlog::info("resuming {} at step {}", run_dir.string(), step);
@@ -186,10 +217,11 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
 
   const models::NoiseScheduler sched(policy.scheduler);
   const std::size_t steps_per_epoch = windows.size() / static_cast<std::size_t>(b);  // drop_last
-  const std::size_t obs_row = static_cast<std::size_t>(data.obs_dim), act_row = static_cast<std::size_t>(data.action_dim);
+  const std::size_t act_row    = static_cast<std::size_t>(data.action_dim);
   const std::size_t sample_act = static_cast<std::size_t>(policy.horizon) * act_row;
-  std::vector<float> obs_window(static_cast<std::size_t>(policy.horizon) * obs_row), x0(sample_act * static_cast<std::size_t>(b)),
-      noise(x0.size());
+  const std::size_t to         = static_cast<std::size_t>(policy.n_obs_steps);
+  std::vector<float> x0(sample_act * static_cast<std::size_t>(b)), noise(x0.size());
+  std::vector<std::int64_t> obs_rows(static_cast<std::size_t>(b) * to);  // [B, To] data rows
   std::vector<int>           t(static_cast<std::size_t>(b));
   std::vector<std::uint32_t> order;
   std::int64_t               order_epoch = -1;
@@ -208,15 +240,15 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
     }
     const std::size_t first = (static_cast<std::size_t>(step) % steps_per_epoch) * static_cast<std::size_t>(b);
     graph::Rng rng = graph::Rng(tc.seed).split("batch").split(static_cast<std::uint64_t>(step));
-    auto cond = prog.input(den.cond);
     for (std::size_t i = 0; i < static_cast<std::size_t>(b); ++i) {
       const Window& w = windows[order[first + i]];
-      gather_window(w, policy.horizon, obs_n, obs_row, obs_window);
-      std::copy_n(obs_window.begin(), static_cast<std::size_t>(policy.n_obs_steps) * obs_row,
-                  cond.begin() + static_cast<std::ptrdiff_t>(i * static_cast<std::size_t>(policy.global_cond_dim())));
+      for (std::size_t k = 0; k < to; ++k) obs_rows[i * to + k] = window_row(w, static_cast<int>(k));
       gather_window(w, policy.horizon, act_n, act_row, std::span(x0).subspan(i * sample_act, sample_act));
       t[i] = static_cast<int>(rng.below(static_cast<std::uint32_t>(sched.num_train_timesteps())));
     }
+    // Crops and modality dropout from their own stream, so adding a regime leaves the others' draws alone.
+    graph::Rng obs_rng = graph::Rng(tc.seed).split("obs").split(static_cast<std::uint64_t>(step));
+    feeder.fill(prog, obs_src, obs_rows, /*training=*/true, &obs_rng);
     for (float& v : noise) v = rng.normal();
     sched.add_noise(x0, noise, t, prog.input(den.noisy));
     std::copy(noise.begin(), noise.end(), prog.input(target).begin());

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -17,6 +18,7 @@
 #include "graph/optim.h"
 #include "models/normalizer.h"
 #include "models/policy/diffusion_policy.h"
+#include "runtime/obs_feed.h"
 
 namespace loom::runtime {
 
@@ -38,25 +40,41 @@ struct TrainConfig {
   static TrainConfig from_json(const nlohmann::json& j, const std::string& what);
 };
 
-// The arrays training reads, flattened across episodes (DP's replay buffer).
-struct TrainingData {
-  std::vector<float>        obs;      // [rows, obs_dim] low-dim observation (px)
-  std::vector<float>        actions;  // [rows, action_dim] (px)
-  std::vector<std::int64_t> episode_ends;
-  int                       obs_dim = 0, action_dim = 0;
-  std::int64_t              rows() const { return static_cast<std::int64_t>(episode_ends.empty() ? 0 : episode_ends.back()); }
-};
-
-// PushT low-dim observation as DP's pusht_lowdim dataset: keypoints (9 x 2) then agent x, y from
-// obs/state, per step. Errors name the missing key.
-TrainingData pusht_state_training_data(const envs::Dataset& ds);
-
-// Normalizers for "obs" and "action" (limits, DP's default), saved in the checkpoint config.
+// Normalizers of the policy's vector fields (limits, DP's default), saved in the checkpoint
+// config: "obs" is the low-dim state (keypoints + agent), "agent_pos" the image policies' agent
+// position (absent for state policies). Images use DP's fixed range map (runtime/obs_feed.h).
 struct PolicyNormalizers {
   models::FieldNormalizer obs, action;
+  std::optional<models::FieldNormalizer> agent_pos;
   nlohmann::json          to_json() const;
   static PolicyNormalizers from_json(const nlohmann::json& j, const std::string& what);
+  FieldNormalizers        fields() const;  // by observation field name: "state", "agent_pos"
 };
+
+// The arrays training reads, flattened across episodes (DP's replay buffer).
+struct TrainingData {
+  std::vector<float>        obs;        // [rows, obs_dim] low-dim observation (px)
+  std::vector<float>        agent_pos;  // [rows, 2] agent position (px)
+  std::vector<std::uint8_t> images;     // [rows, S, S, 3] RGB, when loaded
+  int                       image_size = 0;
+  std::vector<float>        actions;    // [rows, action_dim] (px)
+  std::vector<std::int64_t> episode_ends;
+  int                       obs_dim = 0, action_dim = 0;
+  // Normalizers fitted elsewhere (DP fits them on the whole replay buffer, not only the training
+  // episodes); when unset, training fits them on this data.
+  std::optional<PolicyNormalizers> normalizers;
+  std::int64_t              rows() const { return static_cast<std::int64_t>(episode_ends.empty() ? 0 : episode_ends.back()); }
+  ObsRows                   obs_rows() const { return {obs, agent_pos, images, image_size}; }
+};
+
+// PushT observations as DP's datasets: the low-dim state (keypoints 9 x 2 then agent x, y from
+// obs/state), the agent position, and with `images` the 96x96 RGB frames (obs/img). Errors name
+// the missing key.
+TrainingData pusht_training_data(const envs::Dataset& ds, bool images);
+inline TrainingData pusht_state_training_data(const envs::Dataset& ds) { return pusht_training_data(ds, false); }
+
+// Limits normalizers fitted on `data` (the fields every regime may read).
+PolicyNormalizers fit_normalizers(const TrainingData& data);
 
 struct TrainProgress {
   std::int64_t step;          // optimizer steps done

@@ -167,7 +167,8 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
   cfg.max_steps = static_cast<int>(shortest) - 1;  // every executed step has a recorded next state
   auto start = [&](int e) { return e == 0 ? std::int64_t{0} : d.ends[static_cast<std::size_t>(e - 1)]; };
   double worst_agent = 0;
-  const ActionSource replay{2, 8, [&](std::span<const float> obs, std::span<float> actions, std::uint64_t call) {
+  const ActionSource replay{2, 8, [&](const ObsHistory& h, std::span<float> actions, std::uint64_t call) {
+    const auto obs = h.state;
     for (int e = 0; e < 6; ++e) {
       const auto s0 = static_cast<std::size_t>(start(e));
       for (int k = 0; k < 2; ++k) {  // history = recorded steps 8c - 1 and 8c (the first repeated)
