@@ -40,7 +40,14 @@
   X(concat,                 true)          \
   X(slice,                  true)          \
   X(slice_backward,         true)          \
-  X(sinusoidal_embedding,   false)
+  X(sinusoidal_embedding,   false)         \
+  X(conv2d,                 true)          \
+  X(conv2d_dx,              true)          \
+  X(conv2d_dw,              true)          \
+  X(max_pool2d,             true)          \
+  X(max_pool2d_backward,    false)         \
+  X(spatial_softmax,        true)          \
+  X(spatial_softmax_backward, false)
 
 namespace loom::ops {
 

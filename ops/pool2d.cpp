@@ -1,0 +1,145 @@
+#include "ops/pool2d.h"
+
+#include <cmath>
+#include <limits>
+
+#include "ops/binary.h"
+#include "ops/broadcast.h"
+#include "ops/kernel.h"
+#include "ops/op_table.h"
+#include "ops/shape_ops.h"
+
+namespace loom::ops {
+
+namespace {
+
+struct Geo {
+  std::int64_t planes, h, w, ho, wo;
+  int          k, s, p;
+};
+// x: [B, C, H, W], y: [B, C, Ho, Wo]
+Geo geo(const Shape& x, const Shape& y, const Pool2dAttrs& a) { return {x[0] * x[1], x[2], x[3], y[2], y[3], a.k, a.stride, a.pad}; }
+
+// index (ih*W + iw) of the first maximum of output (oh, ow)'s window in plane xp
+std::int64_t argmax(const float* xp, const Geo& g, std::int64_t oh, std::int64_t ow) {
+  const std::int64_t h0 = oh * g.s - g.p, w0 = ow * g.s - g.p;
+  const std::int64_t h1 = std::min(h0 + g.k, g.h), w1 = std::min(w0 + g.k, g.w);
+  std::int64_t       best = -1;
+  float              v    = -std::numeric_limits<float>::infinity();
+  for (std::int64_t ih = std::max<std::int64_t>(h0, 0); ih < h1; ++ih)
+    for (std::int64_t iw = std::max<std::int64_t>(w0, 0); iw < w1; ++iw) {
+      const float t = xp[ih * g.w + iw];
+      if (best < 0 || t > v || std::isnan(t)) {
+        best = ih * g.w + iw;
+        v    = t;  // after a NaN only a later NaN replaces it (PyTorch keeps scanning)
+      }
+    }
+  return best;  // >= 0: a window always holds a real tap when p <= k/2
+}
+
+void forward_plane(float* yp, const float* xp, const Geo& g) {
+  for (std::int64_t oh = 0; oh < g.ho; ++oh)
+    for (std::int64_t ow = 0; ow < g.wo; ++ow) yp[oh * g.wo + ow] = xp[argmax(xp, g, oh, ow)];
+}
+
+void backward_plane(float* dxp, const float* dyp, const float* xp, const Geo& g) {
+  std::fill(dxp, dxp + g.h * g.w, 0.0f);
+  for (std::int64_t oh = 0; oh < g.ho; ++oh)
+    for (std::int64_t ow = 0; ow < g.wo; ++ow) dxp[argmax(xp, g, oh, ow)] += dyp[oh * g.wo + ow];
+}
+
+// reference: a direct scan of every window with its own tie rule, written apart from argmax()
+void max_pool2d_ref(const KernelCtx& c) {
+  const Geo g = geo(in_shape(c, 0), out_shape(c), c.node.attr<Pool2dAttrs>());
+  for (std::int64_t pl = 0; pl < g.planes; ++pl) {
+    const float* xp = in(c, 0) + pl * g.h * g.w;
+    for (std::int64_t oh = 0; oh < g.ho; ++oh)
+      for (std::int64_t ow = 0; ow < g.wo; ++ow) {
+        float m = -std::numeric_limits<float>::infinity();
+        for (int i = 0; i < g.k; ++i)
+          for (int j = 0; j < g.k; ++j) {
+            const std::int64_t ih = oh * g.s - g.p + i, iw = ow * g.s - g.p + j;
+            if (ih >= 0 && ih < g.h && iw >= 0 && iw < g.w) m = std::max(m, xp[ih * g.w + iw]);
+          }
+        c.out[(pl * g.ho + oh) * g.wo + ow] = m;
+      }
+  }
+}
+
+void max_pool2d_fast(const KernelCtx& c) {
+  const Geo g = geo(in_shape(c, 0), out_shape(c), c.node.attr<Pool2dAttrs>());
+  c.par.for_range(g.planes, grain_for(g.h * g.w), [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t pl = lo; pl < hi; ++pl) forward_plane(c.out + pl * g.ho * g.wo, in(c, 0) + pl * g.h * g.w, g);
+  });
+}
+
+void max_pool2d_rule(graph::BackwardCtx& c) { c.set(0, max_pool2d_backward(c.dy, c.input(0), c.node().attr<Pool2dAttrs>())); }
+
+// reference: for each output, the first tap equal to the window's maximum gets its gradient
+void max_pool2d_backward_ref(const KernelCtx& c) {
+  const Geo g = geo(out_shape(c), in_shape(c, 0), c.node.attr<Pool2dAttrs>());
+  std::fill(c.out, c.out + g.planes * g.h * g.w, 0.0f);
+  for (std::int64_t pl = 0; pl < g.planes; ++pl) {
+    const float* xp = in(c, 1) + pl * g.h * g.w;
+    for (std::int64_t oh = 0; oh < g.ho; ++oh)
+      for (std::int64_t ow = 0; ow < g.wo; ++ow) {
+        float        m  = -std::numeric_limits<float>::infinity();
+        std::int64_t at = -1;
+        for (int i = 0; i < g.k; ++i)
+          for (int j = 0; j < g.k; ++j) {
+            const std::int64_t ih = oh * g.s - g.p + i, iw = ow * g.s - g.p + j;
+            if (ih < 0 || ih >= g.h || iw < 0 || iw >= g.w) continue;
+            if (at < 0 || xp[ih * g.w + iw] > m) {
+              m  = xp[ih * g.w + iw];
+              at = ih * g.w + iw;
+            }
+          }
+        c.out[pl * g.h * g.w + at] += in(c, 0)[(pl * g.ho + oh) * g.wo + ow];
+      }
+  }
+}
+
+void max_pool2d_backward_fast(const KernelCtx& c) {
+  const Geo g = geo(out_shape(c), in_shape(c, 0), c.node.attr<Pool2dAttrs>());
+  c.par.for_range(g.planes, grain_for(g.h * g.w), [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t pl = lo; pl < hi; ++pl)
+      backward_plane(c.out + pl * g.h * g.w, in(c, 0) + pl * g.ho * g.wo, in(c, 1) + pl * g.h * g.w, g);
+  });
+}
+
+std::int64_t out_len(std::int64_t n, int k, int s, int p) { return (n + 2 * p - k) / s + 1; }
+
+}  // namespace
+
+Tensor max_pool2d(Tensor x, int k, int stride, int pad) {
+  graph::Graph& g = x.graph();
+  if (x.rank() != 4) g.fail("max_pool2d", "input must be [B, C, H, W], got {}", x.shape().str());
+  // PyTorch's own rule: pad <= k/2, so every window holds at least one real tap
+  if (k < 1 || stride < 1 || pad < 0 || 2 * pad > k)
+    g.fail("max_pool2d", "kernel {} must be >= 1, stride {} >= 1 and padding {} in [0, kernel/2]", k, stride, pad);
+  if (x.dim(2) + 2 * pad < k || x.dim(3) + 2 * pad < k)
+    g.fail("max_pool2d", "input {}x{} padded by {} is smaller than the kernel {}", x.dim(2), x.dim(3), pad, k);
+  return g.add_node(&max_pool2d_op, {x},
+                    {x.dim(0), x.dim(1), out_len(x.dim(2), k, stride, pad), out_len(x.dim(3), k, stride, pad)},
+                    Pool2dAttrs{k, stride, pad});
+}
+
+Tensor max_pool2d_backward(Tensor dy, Tensor x, const Pool2dAttrs& a) {
+  graph::Graph& g = dy.graph();
+  if (x.rank() != 4 || dy.rank() != 4 || dy.dim(0) != x.dim(0) || dy.dim(1) != x.dim(1) ||
+      dy.dim(2) != out_len(x.dim(2), a.k, a.stride, a.pad) || dy.dim(3) != out_len(x.dim(3), a.k, a.stride, a.pad))
+    g.fail("max_pool2d_backward", "dy {} is not the pooled shape of x {}", dy.shape().str(), x.shape().str());
+  return g.add_node(&max_pool2d_backward_op, {dy, x}, x.shape(), a);
+}
+
+Tensor global_avg_pool2d(Tensor x) {
+  graph::Graph& g = x.graph();
+  if (x.rank() != 4) g.fail("global_avg_pool2d", "input must be [B, C, H, W], got {}", x.shape().str());
+  const Tensor s = sum_to(x, {x.dim(0), x.dim(1), 1, 1});  // [B, C, 1, 1]
+  return reshape(scale(s, 1.0f / static_cast<float>(x.dim(2) * x.dim(3))), {x.dim(0), x.dim(1)});
+}
+
+const graph::OpDef max_pool2d_op          = {"max_pool2d", max_pool2d_ref, max_pool2d_fast, max_pool2d_rule};
+const graph::OpDef max_pool2d_backward_op = {"max_pool2d_backward", max_pool2d_backward_ref, max_pool2d_backward_fast};
+
+}  // namespace loom::ops
