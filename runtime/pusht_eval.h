@@ -3,10 +3,19 @@
 // observations (the first repeated after reset), its 8 executed actions are stepped one env step
 // each, an episode stops at done or after max_steps; score = the max reward over the episode,
 // success = coverage above 0.95 at some step. Default seeds: 50 test (100000..100049) and 6 train
-// (0..5). Env steps run in parallel over the batch (runtime/env_pool.h).
+// (0..5).
+//
+// Scheduling: one oneTBB flow graph per evaluation. A serial "rollout" node runs one replanning
+// call (batched policy inference, then the Ta env steps, each a parallel_for over the batch) and
+// re-enqueues itself for the next call; each recorded episode has a serial "video" node that
+// renders the human view of a copied state and encodes it, so rendering and H.264 encoding run on
+// the other cores while the rollout continues. Frames reach each video node in order (a serial
+// node's queue is FIFO) and every env draws only from its own seed, so results and videos do not
+// depend on the thread count.
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
 #include <functional>
 #include <nlohmann/json.hpp>
 #include <vector>
@@ -20,6 +29,12 @@ struct PushTEvalConfig {
   std::vector<std::uint64_t> train_seeds;  // default 0..5
   int                        max_steps   = 300;  // env steps per episode
   std::uint64_t              sample_seed = 0;    // the policy's sampling noise
+  // Videos (DP records 4 test + 2 train episodes): the first `videos` test episodes are written to
+  // video_dir/test_<seed>.mp4, one frame after reset plus one per executed env step (DP's
+  // VideoRecordingWrapper), the human view with the red target marker of the last action.
+  int                        videos      = 0;
+  std::filesystem::path      video_dir;
+  int                        video_size  = 256;  // px, square
   static PushTEvalConfig reference();
 };
 
@@ -39,8 +54,8 @@ struct PushTEvalResult {
   nlohmann::json to_json() const;
 };
 
-// Called after every env step with the batch's "state" field ([N, 5]) and the actions just
-// applied ([N, 2]), e.g. to render videos.
+// Called after reset (step 0, actions empty) and after every env step with the batch's "state"
+// field ([N, 5]) and the actions just applied ([N, 2]); runs inside the rollout node.
 using StepObserver = std::function<void(int step, std::span<const float> states, std::span<const float> actions)>;
 
 // What acts in an evaluation: given the observation history [N, To, 20] (oldest first; raw px)

@@ -49,3 +49,6 @@ loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp LIBS loom_clot
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
               envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common)
+loom_add_test(tools_train_cli_test SOURCES tools/train_cli_test.cpp tools/eval_cli_test.cpp tools/study_cli_test.cpp
+              tools/train_cli_util.cpp LIBS loom_envs loom_runtime nlohmann_json::nlohmann_json opencv_core
+              opencv_imgproc opencv_videoio)

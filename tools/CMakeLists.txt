@@ -9,6 +9,7 @@ add_executable(loom
   cloth_env_command.cpp
   train_command.cpp
   eval_command.cpp
+  study_command.cpp
   profile_command.cpp
 )
 target_compile_definitions(loom PRIVATE LOOM_VERSION="${PROJECT_VERSION}" LOOM_BUILD_TYPE="${CMAKE_BUILD_TYPE}")

@@ -27,6 +27,7 @@ RunFn add_profile_command(CLI::App& root);  // profile env (a group: profile mod
 RunFn add_import_command(CLI::App& root);
 RunFn add_train_command(CLI::App& root);
 RunFn add_eval_command(CLI::App& root);
+RunFn add_study_command(CLI::App& root);
 RunFn add_replay_command(CLI::App& root);
 RunFn add_dataset_command(CLI::App& root);
 RunFn add_cloth_env_command(CLI::App& root);  // `loom cloth` (ClothFold episodes)

@@ -25,6 +25,7 @@ struct EvalOptions {
   int           inference_steps = 0;
   std::uint64_t seed = 0;
   std::string   out;
+  int           videos = 0, video_size = 256;
   bool          quiet = false;
 };
 
@@ -34,6 +35,13 @@ void run_eval(const EvalOptions& o) {
   for (int i = 0; i < o.n_train; ++i) cfg.train_seeds.push_back(o.train_start + static_cast<std::uint64_t>(i));
   cfg.max_steps   = o.max_steps;
   cfg.sample_seed = o.seed;
+  if (o.videos > 0) {
+    if (o.out.empty()) fail("--videos needs --out (videos go to <out>/videos/)");
+    if (o.videos > o.n_test) fail("--videos {} but only {} test episodes (--test-episodes)", o.videos, o.n_test);
+    cfg.videos     = o.videos;
+    cfg.video_dir  = std::filesystem::path(o.out) / "videos";
+    cfg.video_size = o.video_size;
+  }
   const int n     = o.n_test + o.n_train;
   if (n < 1) fail("--test-episodes plus --train-episodes must be at least 1");
   runtime::PolicyRunner policy(o.checkpoint, n, runtime::max_threads());
@@ -59,6 +67,10 @@ void run_eval(const EvalOptions& o) {
     j["train_step"] = policy.train_step();
     j["sampler"]    = policy.config().sampler;
     j["inference_steps"] = policy.config().num_inference_steps;
+    if (o.videos > 0) {
+      j["videos"] = nlohmann::json::array();
+      for (int v = 0; v < o.videos; ++v) j["videos"].push_back("videos/test_" + std::to_string(cfg.test_seeds[static_cast<std::size_t>(v)]) + ".mp4");
+    }
     write_file_atomically(std::filesystem::path(o.out) / "eval.json", j.dump(2) + "\n");
   }
 }
@@ -78,7 +90,9 @@ RunFn add_eval_command(CLI::App& root) {
   cmd->add_option("--sampler", opt->sampler, "Override the sampler")->check(CLI::IsMember({"ddpm", "ddim"}));
   cmd->add_option("--inference-steps", opt->inference_steps, "Override the denoising steps")->check(CLI::Range(1, 1000));
   cmd->add_option("--seed", opt->seed, "Seed of the sampling noise")->capture_default_str();
-  cmd->add_option("--out", opt->out, "Directory for eval.json");
+  cmd->add_option("--out", opt->out, "Directory for eval.json (and videos/)");
+  cmd->add_option("--videos", opt->videos, "Write H.264 videos of the first K test episodes to <out>/videos/test_<seed>.mp4")->check(CLI::Range(0, 100000));
+  cmd->add_option("--video-size", opt->video_size, "Video width and height (px; the 512 px human view resized)")->check(CLI::Range(16, 4096))->capture_default_str();
   cmd->add_flag("--quiet", opt->quiet, "Print only the summary");
   return [opt] { run_eval(*opt); };
 }

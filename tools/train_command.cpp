@@ -4,12 +4,11 @@
 #include <spdlog/spdlog.h>
 
 #include <cstdio>
-#include <fstream>
 
 #include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "envs/dataset/subsets.h"
-#include "runtime/train/trainer.h"
+#include "runtime/train/run_config.h"
 #include "tools/command.h"
 
 namespace loom::tools {
@@ -29,43 +28,27 @@ struct TrainOptions {
   std::int64_t  checkpoint_every = 0;
   std::string   out;
   bool          resume = false;
+  // Periodic evaluation (runtime/train/periodic_eval.h); -1 = keep the config's value.
+  std::int64_t  eval_every = -1;
+  int           eval_test = -1, eval_train = -1, eval_max_steps = -1, eval_inference_steps = -1;
+  std::string   eval_sampler;
 };
-
-// A preset name, or a JSON file {"policy": {...}, "train": {...}} (e.g. a run's config.json).
-std::pair<models::PolicyConfig, runtime::TrainConfig> resolve_config(const TrainOptions& o) {
-  if (o.config == "paper" || o.config == "cpu") {
-    auto policy = models::policy_preset(o.config, o.regime);
-    runtime::TrainConfig train;
-    if (o.config == "paper") {
-      train.batch_size = 256;  // DP low-dim: batch 256, 5000 epochs of the 90-demo split (~210k steps)
-      train.steps      = 210000;
-    } else {
-      train.batch_size = 64;   // cpu: fits a 2-core machine (see docs/results.md)
-      train.steps      = 20000;
-    }
-    return {policy, train};
-  }
-  std::ifstream in(o.config);
-  if (!in) fail("--config: '{}' is neither a preset (cpu, paper) nor a readable JSON file", o.config);
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(in);
-  } catch (const nlohmann::json::exception& e) {
-    fail("--config {}: not valid JSON ({})", o.config, e.what());
-  }
-  if (!j.contains("policy")) fail("--config {}: missing field 'policy'", o.config);
-  return {models::PolicyConfig::from_json(j["policy"], o.config + ": policy"),
-          runtime::TrainConfig::from_json(j.value("train", nlohmann::json::object()), o.config + ": train")};
-}
 
 void run_train(const TrainOptions& o) {
   if (o.task != "pusht") fail("--task: only \"pusht\" can be trained so far, got \"{}\"", o.task);
-  auto [policy, train] = resolve_config(o);
+  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime);
   if (policy.regime != o.regime) fail("--regime {} but the config's policy regime is {}", o.regime, policy.regime);
   train.seed = o.seed;
   if (o.steps > 0) train.steps = o.steps;
   if (o.batch > 0) train.batch_size = o.batch;
   if (o.checkpoint_every > 0) train.checkpoint_every = o.checkpoint_every;
+  if (o.eval_every >= 0) train.eval.every = o.eval_every;
+  if (o.eval_test >= 0) train.eval.test_episodes = o.eval_test;
+  if (o.eval_train >= 0) train.eval.train_episodes = o.eval_train;
+  if (o.eval_max_steps > 0) train.eval.max_steps = o.eval_max_steps;
+  if (!o.eval_sampler.empty()) train.eval.sampler = o.eval_sampler;
+  if (o.eval_inference_steps > 0) train.eval.inference_steps = o.eval_inference_steps;
+  train.eval = runtime::PeriodicEvalConfig::from_json(train.eval.to_json(), "--eval-* flags");
 
   const auto reader = envs::DatasetReader::open(o.dataset);
   std::vector<std::string> demos;
@@ -76,8 +59,7 @@ void run_train(const TrainOptions& o) {
   } else {
     demos = reader.demos();
   }
-  const auto ds   = reader.read(demos, {"actions", "obs/keypoint", "obs/state"});
-  const auto data = runtime::pusht_state_training_data(ds);
+  const auto data = runtime::load_training_data(o.dataset, demos, policy.regime);
   spdlog::info("training {} policy on {} demos ({} steps of data) from {}", policy.regime, demos.size(), data.rows(),
                o.dataset);
 
@@ -109,6 +91,12 @@ RunFn add_train_command(CLI::App& root) {
   cmd->add_option("--checkpoint-every", opt->checkpoint_every, "Steps between checkpoints")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--out", opt->out, "Run directory")->required();
   cmd->add_flag("--resume", opt->resume, "Continue the run in --out from its checkpoint");
+  cmd->add_option("--eval-every", opt->eval_every, "Evaluate the EMA weights every N steps (0 = off)")->check(CLI::Range(int64_t{0}, int64_t{100000000}));
+  cmd->add_option("--eval-episodes", opt->eval_test, "Test episodes per evaluation (seeds 100000..; default 50)")->check(CLI::Range(0, 100000));
+  cmd->add_option("--eval-train-episodes", opt->eval_train, "Train-seed episodes per evaluation (seeds 0..; default 6)")->check(CLI::Range(0, 100000));
+  cmd->add_option("--eval-max-steps", opt->eval_max_steps, "Env steps per evaluation episode (default 300)")->check(CLI::Range(1, 100000));
+  cmd->add_option("--eval-sampler", opt->eval_sampler, "Evaluation sampler (default: the policy's, DDPM 100)")->check(CLI::IsMember({"ddpm", "ddim"}));
+  cmd->add_option("--eval-inference-steps", opt->eval_inference_steps, "Evaluation denoising steps (e.g. 10 with ddim)")->check(CLI::Range(1, 1000));
   return [opt] { run_train(*opt); };
 }
 

@@ -27,7 +27,7 @@ nlohmann::json TrainConfig::to_json() const {
           {"beta2", beta2},               {"weight_decay", weight_decay},
           {"warmup_steps", warmup_steps}, {"ema", ema},
           {"checkpoint_every", checkpoint_every}, {"log_every", log_every},
-          {"seed", seed}};
+          {"seed", seed}, {"eval", eval.to_json()}};
 }
 
 TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& what) {
@@ -46,6 +46,7 @@ TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& w
       else if (k == "checkpoint_every") c.checkpoint_every = v.get<std::int64_t>();
       else if (k == "log_every") c.log_every = v.get<std::int64_t>();
       else if (k == "seed") c.seed = v.get<std::uint64_t>();
+      else if (k == "eval") c.eval = PeriodicEvalConfig::from_json(v, what + ".eval");
       else fail("{}: unknown field '{}'", what, k);
     } catch (const nlohmann::json::exception&) {
       fail("{}: field '{}' has the wrong type ({})", what, k, v.dump());
@@ -178,10 +179,10 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   }
   write_file_atomically(run_dir / "config.json", run_config.dump(2) + "\n");
 
-  auto save = [&](std::int64_t s) {
+  auto save = [&](std::int64_t s, const fs::path& path) {
     graph::Checkpoint ck{.params = &ps, .opt = &opt, .ema = tc.ema ? &ema : nullptr, .step = s,
                          .config = run_config.dump()};
-    save_checkpoint(ckpt_path, ck);
+    save_checkpoint(path, ck);
   };
 
   const models::NoiseScheduler sched(policy.scheduler);
@@ -194,6 +195,8 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   std::vector<std::uint32_t> order;
   std::int64_t               order_epoch = -1;
   std::ofstream              log(metrics, std::ios::app);
+  if (step > 0) log << nlohmann::json{{"step", step}, {"resumed_from", step}}.dump() << "\n" << std::flush;
+  double best_score = best_eval_score(metrics);  // the kept evals' best (a resume dropped later ones)
   double                     loss_sum = 0.0;
   int                        loss_n   = 0;
   auto                       t0       = std::chrono::steady_clock::now();
@@ -245,7 +248,15 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
       loss_sum = 0.0;
       loss_n   = 0;
     }
-    if (done % tc.checkpoint_every == 0 || done == tc.steps) save(done);
+    // Eval point before the regular checkpoint: a kill in between redoes the eval after resume.
+    if (tc.eval.every > 0 && (done % tc.eval.every == 0 || done == tc.steps)) {
+      const auto e0 = std::chrono::steady_clock::now();
+      fs::create_directories(run_dir / "checkpoints");
+      save(done, eval_checkpoint_path(run_dir, done));
+      log << run_eval_point(run_dir, done, tc.eval, threads, best_score).dump() << "\n" << std::flush;
+      t0 += std::chrono::steady_clock::now() - e0;  // steps/s counts training only
+    }
+    if (done % tc.checkpoint_every == 0 || done == tc.steps) save(done, ckpt_path);
   }
   result.steps      = step;
   result.checkpoint = ckpt_path;

@@ -17,6 +17,7 @@
 #include "graph/optim.h"
 #include "models/normalizer.h"
 #include "models/policy/diffusion_policy.h"
+#include "runtime/train/periodic_eval.h"
 
 namespace loom::runtime {
 
@@ -33,6 +34,7 @@ struct TrainConfig {
   std::int64_t  log_every        = 50;       // steps between metrics lines
   std::uint64_t seed             = 42;
   int           threads          = 0;        // 0 = all cores
+  PeriodicEvalConfig eval;                   // evaluation during training (off by default)
 
   nlohmann::json     to_json() const;
   static TrainConfig from_json(const nlohmann::json& j, const std::string& what);
@@ -72,8 +74,10 @@ struct TrainResult {
   std::filesystem::path checkpoint;
 };
 
-// Trains into run_dir (checkpoint.safetensors, metrics.jsonl, config.json). When resume is set
-// and run_dir holds a checkpoint, training continues from it (same config required).
+// Trains into run_dir (checkpoint.safetensors, metrics.jsonl, config.json; with eval.every > 0
+// also checkpoints/step_<N>.safetensors, best.safetensors, best.json: runtime/train/periodic_eval.h).
+// When resume is set and run_dir holds a checkpoint, training continues from it (same config
+// required) and metrics.jsonl gets a {"step": N, "resumed_from": N} line.
 TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& train, const TrainingData& data,
                          const std::filesystem::path& run_dir, bool resume,
                          const std::function<void(const TrainProgress&)>& on_progress = {});

@@ -10,6 +10,7 @@
 #include "envs/dataset/zarr.h"
 #include "envs/pusht/pusht_reward.h"
 #include "envs/pusht/pusht_geometry.h"
+#include "graph/safetensors.h"
 #include "runtime/pusht_eval.h"
 #include "runtime/train/trainer.h"
 #include "tests/test_util.h"
@@ -102,7 +103,10 @@ TEST(PolicyTraining, ResumeAfterAKillIsBitIdentical) {
   for (const auto& [file, out] : {std::pair{dir / "straight/metrics.jsonl", &a}, {dir / "resumed/metrics.jsonl", &b}}) {
     std::ifstream in(file);
     std::string   line;
-    while (std::getline(in, line)) out->push_back(nlohmann::json::parse(line).at("loss").get<double>());
+    while (std::getline(in, line)) {
+      const auto j = nlohmann::json::parse(line);
+      if (j.contains("loss")) out->push_back(j["loss"].get<double>());
+    }
   }
   EXPECT_EQ(a, b);
   EXPECT_EQ(a.size(), 6u);
@@ -200,6 +204,102 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
   EXPECT_NEAR(r.train_mean_score,
               (r.episodes[0].score + r.episodes[1].score + r.episodes[2].score + r.episodes[3].score +
                r.episodes[4].score + r.episodes[5].score) / 6, 1e-12);
+}
+
+
+// --- periodic evaluation ---------------------------------------------------------------------
+
+TrainConfig tiny_train_with_eval() {
+  TrainConfig c             = tiny_train();
+  c.checkpoint_every        = 2;
+  c.eval.every              = 3;
+  c.eval.test_episodes      = 2;
+  c.eval.train_episodes     = 1;
+  c.eval.max_steps          = 16;
+  c.eval.sampler            = "ddim";
+  c.eval.inference_steps    = 2;
+  return c;
+}
+
+std::vector<nlohmann::json> eval_lines(const fs::path& run) {
+  std::vector<nlohmann::json> out;
+  std::ifstream               in(run / "metrics.jsonl");
+  std::string                 line;
+  while (std::getline(in, line)) {
+    auto j = nlohmann::json::parse(line);
+    if (!j.contains("eval")) continue;
+    j["eval"].erase("seconds");
+    out.push_back(j);
+  }
+  return out;
+}
+
+// The weights, AdamW moments and EMA of a checkpoint, without its metadata (the config differs
+// when only the eval settings do).
+std::map<std::string, std::vector<float>> tensors(const fs::path& p) {
+  std::map<std::string, std::vector<float>> m;
+  for (const auto& t : graph::read_safetensors(p).tensors) m[t.name].assign(t.data.begin(), t.data.end());
+  return m;
+}
+
+TEST(PeriodicEval, KeepsEveryEvalCheckpointAndTheBestWithoutPerturbingTraining) {
+  const auto dir  = test::scratch_dir();
+  const auto data = first_demos(10);
+  const auto tc   = tiny_train_with_eval();
+  train_policy(tiny_policy(), tc, data, dir / "with", false);
+  auto plain             = tiny_train();
+  plain.checkpoint_every = 2;
+  train_policy(tiny_policy(), plain, data, dir / "without", false);
+  EXPECT_EQ(tensors(dir / "with/checkpoint.safetensors"), tensors(dir / "without/checkpoint.safetensors"));
+
+  const auto evals = eval_lines(dir / "with");
+  ASSERT_EQ(evals.size(), 2u);
+  EXPECT_EQ(evals[0]["step"], 3);
+  EXPECT_EQ(evals[1]["step"], 6);
+  // Each line is the evaluation of the kept checkpoint, recomputed here on 1 thread (training used 2).
+  std::int64_t best_step = -1;
+  double       best      = -1;
+  for (const auto& e : evals) {
+    const auto step = e["step"].get<std::int64_t>();
+    const auto ckpt = eval_checkpoint_path(dir / "with", step);
+    ASSERT_TRUE(fs::exists(ckpt));
+    auto again = evaluate_checkpoint(ckpt, tc.eval, 1);
+    again.erase("seconds");
+    EXPECT_EQ(again, e["eval"]) << "step " << step;
+    const double s = e["eval"]["test_mean_score"].get<double>();
+    EXPECT_GE(s, 0.0);
+    EXPECT_LE(s, 1.0);
+    if (s > best) {
+      best      = s;
+      best_step = step;
+    }
+  }
+  std::ifstream bj(dir / "with/best.json");
+  EXPECT_EQ(nlohmann::json::parse(bj).at("step").get<std::int64_t>(), best_step);
+  EXPECT_EQ(slurp(dir / "with/best.safetensors"), slurp(eval_checkpoint_path(dir / "with", best_step)));
+  // The step-6 checkpoint is the final one.
+  EXPECT_EQ(slurp(eval_checkpoint_path(dir / "with", 6)), slurp(dir / "with/checkpoint.safetensors"));
+}
+
+TEST(PeriodicEval, ResumeAcrossALostEvalIsBitIdentical) {
+  const auto dir  = test::scratch_dir();
+  const auto data = first_demos(10);
+  const auto tc   = tiny_train_with_eval();
+  train_policy(tiny_policy(), tc, data, dir / "straight", false);
+  // Killed during step 4 (checkpoint 2 on disk, eval 3 done): the resume restarts at 2 and redoes eval 3.
+  struct Killed {};
+  EXPECT_THROW(train_policy(tiny_policy(), tc, data, dir / "resumed", false,
+                            [](const TrainProgress& p) {
+                              if (p.step == 4) throw Killed{};
+                            }),
+               Killed);
+  ASSERT_EQ(eval_lines(dir / "resumed").size(), 1u);
+  train_policy(tiny_policy(), tc, data, dir / "resumed", true);
+  EXPECT_EQ(slurp(dir / "straight/checkpoint.safetensors"), slurp(dir / "resumed/checkpoint.safetensors"));
+  EXPECT_EQ(eval_lines(dir / "straight"), eval_lines(dir / "resumed"));
+  EXPECT_EQ(slurp(dir / "straight/best.safetensors"), slurp(dir / "resumed/best.safetensors"));
+  for (int step : {3, 6})
+    EXPECT_EQ(slurp(eval_checkpoint_path(dir / "straight", step)), slurp(eval_checkpoint_path(dir / "resumed", step)));
 }
 
 }  // namespace

@@ -1,0 +1,93 @@
+#include "runtime/study/study.h"
+
+#include <spdlog/spdlog.h>
+
+#include <fstream>
+
+#include "common/atomic_file.h"
+#include "common/error.h"
+#include "envs/dataset/hdf5_dataset.h"
+#include "envs/dataset/subsets.h"
+#include "runtime/pusht_eval.h"
+#include "runtime/threads.h"
+#include "runtime/train/run_config.h"
+
+namespace loom::runtime {
+
+namespace fs = std::filesystem;
+
+fs::path study_run_dir(const fs::path& out, const std::string& regime, std::int64_t demos, std::uint64_t seed) {
+  return out / regime / ("demos" + std::to_string(demos)) / ("seed" + std::to_string(seed));
+}
+
+std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
+  if (cfg.task != "pusht") fail("--task: only \"pusht\" studies are supported, got \"{}\"", cfg.task);
+  if (cfg.regimes.empty() || cfg.demos.empty() || cfg.seeds.empty())
+    fail("a study needs at least one regime, one demonstration count and one seed");
+  const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
+  const auto reader  = envs::DatasetReader::open(cfg.dataset);
+  fs::create_directories(cfg.out);
+  nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
+                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"steps", cfg.steps},
+                          {"batch", cfg.batch}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
+  write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
+
+  std::vector<StudyRunStatus> status;
+  const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
+  for (const auto& regime : cfg.regimes) {
+    auto [policy, train] = resolve_train_config(cfg.config, regime);
+    if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
+    if (cfg.steps > 0) train.steps = cfg.steps;
+    if (cfg.batch > 0) train.batch_size = cfg.batch;
+    train.eval    = cfg.eval;
+    train.threads = threads;
+    for (const std::int64_t n : cfg.demos) {
+      const auto   names = envs::first_n_demos(reader.demos(), n);
+      TrainingData data;  // read once per demo count, only if a run needs it
+      for (const std::uint64_t seed : cfg.seeds) {
+        const fs::path dir = study_run_dir(cfg.out, regime, n, seed);
+        const auto     idx = status.size() + 1;
+        if (fs::exists(dir / "eval.json")) {
+          spdlog::info("[{}/{}] {}: finished, skipped", idx, total, dir.string());
+          status.push_back({dir, true});
+          continue;
+        }
+        if (data.episode_ends.empty()) data = load_training_data(cfg.dataset, names, regime);
+        spdlog::info("[{}/{}] {}: {} demos ({} steps of data), seed {}, {} optimizer steps", idx, total, dir.string(),
+                     n, data.rows(), seed, train.steps);
+        train.seed = seed;
+        const std::int64_t every = std::max<std::int64_t>(1, train.steps / 10);
+        train_policy(policy, train, data, dir, /*resume=*/true, [&](const TrainProgress& p) {
+          if (p.step % every == 0 || p.step == p.total)
+            spdlog::info("  step {}/{}  loss {:.4f}  {:.1f} steps/s", p.step, p.total, p.loss, p.steps_per_s);
+        });
+        // The final evaluation of the EMA weights, with the study's evaluation settings.
+        // The last periodic eval already evaluated this checkpoint with these settings: reuse it.
+        const fs::path last = fs::path(eval_checkpoint_path(dir, train.steps)).replace_extension(".eval.json");
+        nlohmann::json j;
+        if (cfg.eval.every > 0 && fs::exists(last)) {
+          std::ifstream in(last);
+          j = nlohmann::json::parse(in);
+          j.erase("settings");
+        } else {
+          j = evaluate_checkpoint_episodes(dir / "checkpoint.safetensors", cfg.eval, threads).to_json();
+        }
+        j["regime"]     = regime;
+        j["demos"]      = n;
+        j["seed"]       = seed;
+        j["train_step"] = train.steps;
+        j["checkpoint"] = "checkpoint.safetensors";
+        j["settings"]   = cfg.eval.to_json();
+        write_file_atomically(dir / "eval.json", j.dump(2) + "\n");
+        spdlog::info("  final eval: test mean score {:.3f}, success {:.1f}%, train mean score {:.3f}",
+                     j.at("test_mean_score").get<double>(), 100 * j.at("test_success_rate").get<double>(),
+                     j.at("train_mean_score").get<double>());
+        status.push_back({dir, false});
+      }
+    }
+  }
+  write_study_report(cfg.out);
+  return status;
+}
+
+}  // namespace loom::runtime

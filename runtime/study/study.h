@@ -1,0 +1,50 @@
+// The sample-efficiency study (issue 5; the seed's Figures 1-3): regimes x demonstration counts x
+// seeds, each run a directory <out>/<regime>/demos<N>/seed<S>/ trained on the first N demos
+// (envs/dataset/subsets.h) by the same library code as `loom train`, then evaluated once more at
+// the end with the evaluation settings (default: DP's protocol) into eval.json (reused from the last
+// periodic eval when that one evaluated the final checkpoint with the same settings). A run with an
+// eval.json is finished and skipped; one without is resumed from its checkpoint (or started).
+// The report (study_report.cpp) is rebuilt from the directories alone: results.md and PNG plots.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "runtime/train/periodic_eval.h"
+
+namespace loom::runtime {
+
+struct StudyConfig {
+  std::string                task    = "pusht";
+  std::vector<std::string>   regimes = {"state"};
+  std::vector<std::int64_t>  demos   = {10, 25, 50, 90, 206};  // first-N demonstration counts
+  std::vector<std::uint64_t> seeds   = {0, 1, 2};
+  std::string                config  = "cpu";  // preset or JSON file (runtime/train/run_config.h)
+  std::int64_t               steps   = 0;      // optimizer steps per run (0 = the config's)
+  int                        batch   = 0;      // 0 = the config's
+  // Periodic evals (every = 0: off) and the final evaluation use these settings; the default is
+  // DP's protocol (50 test + 6 train episodes, 300 steps, the policy's DDPM 100 steps).
+  PeriodicEvalConfig         eval;
+  int                        threads = 0;      // 0 = all cores
+  std::filesystem::path      dataset;          // loom HDF5 (`loom import`)
+  std::filesystem::path      out;
+};
+
+std::filesystem::path study_run_dir(const std::filesystem::path& out, const std::string& regime, std::int64_t demos,
+                                    std::uint64_t seed);
+
+struct StudyRunStatus {
+  std::filesystem::path dir;
+  bool                  skipped = false;  // already had eval.json
+};
+
+// Runs (or resumes, or skips) every run, then writes the report. Returns one status per run.
+std::vector<StudyRunStatus> run_study(const StudyConfig& cfg);
+
+// Rebuilds <out>/results.md and <out>/plots/*.png from the run directories (`--report-only`).
+// Throws loom::Error if no finished run is found.
+void write_study_report(const std::filesystem::path& out);
+
+}  // namespace loom::runtime

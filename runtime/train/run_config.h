@@ -1,0 +1,24 @@
+// What `loom train` and `loom study` share before training starts: resolving --config (a preset
+// or a JSON file) into policy + train configs for a regime, and reading a demo selection of a loom
+// HDF5 dataset as training data for that regime. The regime is a string passed through; adding
+// one means a preset (models/policy) and a data reader here.
+#pragma once
+
+#include <filesystem>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "runtime/train/trainer.h"
+
+namespace loom::runtime {
+
+// "cpu" / "paper" presets, or a JSON file {"policy": {...}, "train": {...}} (e.g. a run's
+// config.json). Errors name the file and field.
+std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime);
+
+// The named demos of a dataset as the regime's training data.
+TrainingData load_training_data(const std::filesystem::path& dataset, const std::vector<std::string>& demos,
+                                const std::string& regime);
+
+}  // namespace loom::runtime

@@ -1,0 +1,122 @@
+// `loom study` with a tiny config: every run gets its directory, eval.json, periodic-eval
+// checkpoints; results.md's numbers are the mean +- population std of the runs' eval.json values
+// (recomputed here); the three PNGs exist; a rerun skips finished runs and finishes an interrupted
+// one with the same result; --report-only rebuilds the same table.
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <sstream>
+
+#include "tests/test_util.h"
+#include "tests/tools/train_cli_util.h"
+
+namespace loom {
+namespace {
+
+namespace fs = std::filesystem;
+using test::run_loom;
+
+std::string pm(const std::vector<double>& v) {
+  double m = 0, s = 0;
+  for (double x : v) m += x;
+  m /= static_cast<double>(v.size());
+  for (double x : v) s += (x - m) * (x - m);
+  return fmt::format("{:.3f} +- {:.3f}", m, std::sqrt(s / static_cast<double>(v.size())));
+}
+
+std::vector<std::string> table_rows(const std::string& md) {
+  std::vector<std::string> rows;
+  std::stringstream        ss(md);
+  std::string              line;
+  while (std::getline(ss, line))
+    if (line.rfind("| state |", 0) == 0) rows.push_back(line);
+  return rows;
+}
+
+int count(const std::string& s, const std::string& what) {
+  int n = 0;
+  for (auto p = s.find(what); p != std::string::npos; p = s.find(what, p + 1)) ++n;
+  return n;
+}
+
+TEST(StudyCli, RunsSkipsResumesAndReports) {
+  const fs::path dir = test::scratch_dir();
+  const fs::path out = dir / "study";
+  const std::vector<std::string> args{
+      "study", "--task", "pusht", "--regimes", "state", "--demos", "10,25", "--seeds", "0,1", "--config",
+      test::write_tiny_config(dir, 6).string(), "--steps", "6", "--eval-every", "3", "--eval-episodes", "2",
+      "--eval-train-episodes", "1", "--eval-max-steps", "16", "--eval-sampler", "ddim", "--eval-inference-steps", "2",
+      "--dataset", test::pusht_dataset_h5().string(), "--out", out.string(), "--threads", "2"};
+  const auto r = run_loom(args);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+
+  std::map<std::string, nlohmann::json> evals;
+  for (int n : {10, 25})
+    for (int s : {0, 1}) {
+      const fs::path run = out / "state" / ("demos" + std::to_string(n)) / ("seed" + std::to_string(s));
+      for (const char* f : {"eval.json", "config.json", "metrics.jsonl", "checkpoint.safetensors", "best.safetensors",
+                            "checkpoints/step_3.safetensors", "checkpoints/step_6.safetensors"})
+        EXPECT_TRUE(fs::exists(run / f)) << run / f;
+      const auto cfg = nlohmann::json::parse(test::slurp(run / "config.json"));
+      EXPECT_EQ(cfg.at("episodes").get<int>(), n);
+      EXPECT_EQ(cfg.at("train").at("seed").get<int>(), s);
+      evals[run.string()] = nlohmann::json::parse(test::slurp(run / "eval.json"));
+      EXPECT_EQ(evals[run.string()].at("episodes").size(), 3u);
+    }
+  for (const char* png : {"score_vs_demos.png", "success_vs_demos.png", "score_vs_steps.png"}) {
+    const std::string bytes = test::slurp(out / "plots" / png);
+    ASSERT_GT(bytes.size(), 1000u) << png;
+    EXPECT_EQ(bytes.substr(1, 3), "PNG") << png;
+  }
+
+  // The table: one row per demo count, numbers recomputed from eval.json.
+  const std::string md   = test::slurp(out / "results.md");
+  const auto        rows = table_rows(md);
+  ASSERT_EQ(rows.size(), 2u) << md;
+  for (std::size_t i = 0; i < 2; ++i) {
+    const int           n = i == 0 ? 10 : 25;
+    std::vector<double> score, success, train;
+    for (int s : {0, 1}) {
+      const auto& e = evals[(out / "state" / ("demos" + std::to_string(n)) / ("seed" + std::to_string(s))).string()];
+      score.push_back(e.at("test_mean_score").get<double>());
+      success.push_back(e.at("test_success_rate").get<double>());
+      train.push_back(e.at("train_mean_score").get<double>());
+    }
+    EXPECT_EQ(rows[i], fmt::format("| state | {} | 0,1 | {} | {} | {} |", n, pm(score), pm(success), pm(train)));
+  }
+
+  // Interrupt one run after training (its eval.json lost), then rerun: three skipped, one finished
+  // again with the same evaluation.
+  const fs::path  victim = out / "state/demos25/seed1";
+  nlohmann::json  before = evals[victim.string()];
+  fs::remove(victim / "eval.json");
+  const auto ckpt_time = fs::last_write_time(out / "state/demos10/seed0/checkpoint.safetensors");
+  const auto again     = run_loom(args);
+  ASSERT_EQ(again.exit_code, 0) << again.err;
+  EXPECT_EQ(count(again.err, "finished, skipped"), 3) << again.err;
+  EXPECT_EQ(fs::last_write_time(out / "state/demos10/seed0/checkpoint.safetensors"), ckpt_time);
+  auto after = nlohmann::json::parse(test::slurp(victim / "eval.json"));
+  before.erase("seconds");
+  after.erase("seconds");
+  EXPECT_EQ(after, before);
+  EXPECT_EQ(test::slurp(out / "results.md"), md);
+
+  // --report-only rebuilds the table and the plots from the directories.
+  fs::remove(out / "results.md");
+  fs::remove_all(out / "plots");
+  const auto rep = run_loom({"study", "--report-only", out.string()});
+  ASSERT_EQ(rep.exit_code, 0) << rep.err;
+  EXPECT_EQ(test::slurp(out / "results.md"), md);
+  EXPECT_TRUE(fs::exists(out / "plots/score_vs_steps.png"));
+
+  // Bad input names the flag.
+  auto bad = args;
+  bad[6]   = "10,x";
+  const auto b = run_loom(bad);
+  EXPECT_EQ(b.exit_code, 1);
+  EXPECT_NE(b.err.find("--demos: 'x' is not an integer"), std::string::npos) << b.err;
+}
+
+}  // namespace
+}  // namespace loom

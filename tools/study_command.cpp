@@ -1,0 +1,99 @@
+// `loom study`: the sample-efficiency study (runtime/study/study.h). Every run is a directory
+// <out>/<regime>/demos<N>/seed<S>/; rerunning skips finished runs and resumes interrupted ones;
+// the report (results.md, plots/*.png) is rebuilt at the end, or alone with --report-only.
+#include <spdlog/spdlog.h>
+
+#include <sstream>
+
+#include "common/error.h"
+#include "runtime/study/study.h"
+#include "tools/command.h"
+
+namespace loom::tools {
+
+namespace {
+
+struct StudyOptions {
+  runtime::StudyConfig cfg;
+  std::string          regimes = "state", demos = "10,25,50,90,206", seeds = "0,1,2";
+  std::string          report_only;
+};
+
+std::vector<std::string> split(const std::string& s, const std::string& flag) {
+  std::vector<std::string> out;
+  std::stringstream        ss(s);
+  std::string              item;
+  while (std::getline(ss, item, ',')) {
+    if (item.empty()) fail("{}: empty entry in '{}' (expected a comma-separated list)", flag, s);
+    out.push_back(item);
+  }
+  if (out.empty()) fail("{}: expected a comma-separated list, got '{}'", flag, s);
+  return out;
+}
+
+template <typename T>
+std::vector<T> split_numbers(const std::string& s, const std::string& flag, T min) {
+  std::vector<T> out;
+  for (const auto& item : split(s, flag)) {
+    std::size_t used = 0;
+    long long   v    = 0;
+    try {
+      v = std::stoll(item, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used != item.size() || v < static_cast<long long>(min))
+      fail("{}: '{}' is not an integer >= {} (in '{}')", flag, item, min, s);
+    out.push_back(static_cast<T>(v));
+  }
+  return out;
+}
+
+void run_study_command(StudyOptions& o) {
+  if (!o.report_only.empty()) {
+    runtime::write_study_report(o.report_only);
+    spdlog::info("wrote {}/results.md and {}/plots/", o.report_only, o.report_only);
+    return;
+  }
+  if (o.cfg.dataset.empty() || o.cfg.out.empty()) fail("--dataset and --out are required (or --report-only DIR)");
+  o.cfg.regimes = split(o.regimes, "--regimes");
+  for (const auto& r : o.cfg.regimes)
+    if (r != "state" && r != "image" && r != "privileged")
+      fail("--regimes: '{}' is not one of state, image, privileged", r);
+  o.cfg.demos = split_numbers<std::int64_t>(o.demos, "--demos", 1);
+  o.cfg.seeds = split_numbers<std::uint64_t>(o.seeds, "--seeds", 0);
+  o.cfg.eval  = runtime::PeriodicEvalConfig::from_json(o.cfg.eval.to_json(), "--eval-* flags");
+  const auto status = runtime::run_study(o.cfg);
+  int        skipped = 0;
+  for (const auto& s : status) skipped += s.skipped;
+  spdlog::info("study done: {} runs ({} already finished), report in {}/results.md", status.size(), skipped,
+               o.cfg.out.string());
+}
+
+}  // namespace
+
+RunFn add_study_command(CLI::App& root) {
+  auto  opt = std::make_shared<StudyOptions>();
+  auto& c   = opt->cfg;
+  auto* cmd = root.add_subcommand("study", "Sample-efficiency study: regimes x demonstration counts x seeds, table and plots");
+  cmd->add_option("--task", c.task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
+  cmd->add_option("--regimes", opt->regimes, "Comma-separated regimes (state, image, privileged)")->capture_default_str();
+  cmd->add_option("--demos", opt->demos, "Comma-separated demonstration counts (first N demos)")->capture_default_str();
+  cmd->add_option("--seeds", opt->seeds, "Comma-separated training seeds")->capture_default_str();
+  cmd->add_option("--config", c.config, "Preset (cpu, paper) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--steps", c.steps, "Optimizer steps per run (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
+  cmd->add_option("--batch", c.batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
+  cmd->add_option("--eval-every", c.eval.every, "Periodic evaluation every N steps (0 = only the final one)")->check(CLI::Range(int64_t{0}, int64_t{100000000}));
+  cmd->add_option("--eval-episodes", c.eval.test_episodes, "Test episodes per evaluation (seeds 100000..)")->check(CLI::Range(0, 100000))->capture_default_str();
+  cmd->add_option("--eval-train-episodes", c.eval.train_episodes, "Train-seed episodes per evaluation (seeds 0..)")->check(CLI::Range(0, 100000))->capture_default_str();
+  cmd->add_option("--eval-max-steps", c.eval.max_steps, "Env steps per evaluation episode")->check(CLI::Range(1, 100000))->capture_default_str();
+  cmd->add_option("--eval-sampler", c.eval.sampler, "Evaluation sampler (default: the policy's, DDPM 100)")->check(CLI::IsMember({"ddpm", "ddim"}));
+  cmd->add_option("--eval-inference-steps", c.eval.inference_steps, "Evaluation denoising steps (e.g. 10 with ddim)")->check(CLI::Range(1, 1000));
+  auto* ds = cmd->add_option("--dataset", c.dataset, "loom HDF5 dataset (from `loom import`)")->check(CLI::ExistingFile);
+  auto* out = cmd->add_option("--out", c.out, "Study directory");
+  cmd->add_option("--report-only", opt->report_only, "Only rebuild results.md and the plots of this study directory")
+      ->excludes(ds)->excludes(out)->check(CLI::ExistingDirectory);
+  return [opt] { run_study_command(*opt); };
+}
+
+}  // namespace loom::tools
