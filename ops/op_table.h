@@ -40,7 +40,15 @@
   X(concat,                 true)          \
   X(slice,                  true)          \
   X(slice_backward,         true)          \
-  X(sinusoidal_embedding,   false)
+  X(sinusoidal_embedding,   false)         \
+  X(layer_norm,             true)          \
+  X(layer_norm_backward,    false)         \
+  X(softmax,                true)          \
+  X(softmax_backward,       false)         \
+  X(dropout,                true)          \
+  X(attention,              true)          \
+  X(attention_backward,     false)         \
+  X(mask_constant,          false)
 
 namespace loom::ops {
 

@@ -35,6 +35,11 @@ loom_add_test(ops_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/conv1d_test
               ops/shape_ops_test.cpp LIBS loom_ops nlohmann_json::nlohmann_json)
 target_compile_definitions(ops_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(models_test SOURCES models/cond_unet1d_test.cpp LIBS loom_models)
+loom_add_test(ops_transformer_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/transformer_ops_test.cpp
+              LIBS loom_ops loom_runtime nlohmann_json::nlohmann_json)
+target_compile_definitions(ops_transformer_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
+loom_add_test(models_transformer_test SOURCES models/transformer_test.cpp LIBS loom_models loom_runtime nlohmann_json::nlohmann_json)
+target_compile_definitions(models_transformer_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(graph_test SOURCES graph/optim_test.cpp graph/checkpoint_test.cpp graph/graph_test.cpp ops/golden.cpp
               LIBS loom_ops nlohmann_json::nlohmann_json)
 target_compile_definitions(graph_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")

@@ -256,8 +256,6 @@ def unet_case(out_dir):
                       {"magic": MAGIC, "config": json.dumps({"input_dim": 2, "global_cond_dim": 6, "step_embed_dim": 16,
                                                              "down_dims": [8, 16, 32], "kernel_size": 5, "n_groups": 8})})
     print("wrote", os.path.join(out_dir, "unet_small.safetensors"), sum(p.numel() for p in net.parameters()), "parameters")
-
-
 def main():
     out_dir = sys.argv[1] if len(sys.argv) > 1 else os.path.dirname(os.path.abspath(__file__))
     files = {"ops.json": ops_cases(), "adamw.json": adamw_case(), "lr_schedule.json": lr_schedule_case()}
@@ -267,6 +265,141 @@ def main():
             f.write("\n")
         print("wrote", os.path.join(out_dir, name))
     unet_case(out_dir)
+    transformer_goldens(out_dir)
+
+
+
+# ---- transformer ops and models (appended; each reseeds, so the fixtures above do not change) ----
+
+def causal_mask(t):  # DP TransformerForDiffusion: 0 on and below the diagonal, -inf above
+    m = (torch.triu(torch.ones(t, t)) == 1).transpose(0, 1)
+    return m.float().masked_fill(m == 0, float("-inf")).masked_fill(m == 1, 0.0)
+
+
+def memory_mask(t, s):  # DP: action token t sees condition tokens s <= t + 1
+    tt, ss = torch.meshgrid(torch.arange(t), torch.arange(s), indexing="ij")
+    m = tt >= (ss - 1)
+    return m.float().masked_fill(m == 0, float("-inf")).masked_fill(m == 1, 0.0)
+
+
+def mha(query, key, value, heads, w_in, b_in, w_out, b_out, mask):
+    """nn.MultiheadAttention(batch_first=True) arithmetic with explicit weights."""
+    e = query.shape[-1]
+    out, _ = F.multi_head_attention_forward(query.transpose(0, 1), key.transpose(0, 1), value.transpose(0, 1), e, heads,
+                                            w_in, b_in, None, None, False, 0.0, w_out, b_out, training=False,
+                                            need_weights=False, attn_mask=mask)
+    return out.transpose(0, 1)
+
+
+def transformer_op_cases():
+    torch.manual_seed(4321)
+    c = {}
+    c["layer_norm"] = case(lambda x, w, b: F.layer_norm(x, (16,), w, b, eps=1e-5),
+                           {"x": rand(3, 4, 16, lo=-2, hi=3), "w": rand(16), "b": rand(16)})
+    c["softmax"] = case(lambda x: torch.softmax(x, -1), {"x": rand(3, 2, 7, lo=-4, hi=4)})
+    w = {"w_in": rand(24, 8), "b_in": rand(24), "w_out": rand(8, 8), "b_out": rand(8)}
+    c["mha_memory_mask"] = case(lambda q, kv, w_in, b_in, w_out, b_out: mha(q, kv, kv, 2, w_in, b_in, w_out, b_out,
+                                                                          memory_mask(5, 3)),
+                                {"q": rand(2, 5, 8), "kv": rand(2, 3, 8), **w}, {"heads": 2, "t": 5, "s": 3})
+    c["mha_causal_self"] = case(lambda x, w_in, b_in, w_out, b_out: mha(x, x, x, 4, w_in, b_in, w_out, b_out,
+                                                                        causal_mask(6)),
+                                {"x": rand(2, 6, 8), **w}, {"heads": 4, "t": 6})
+    return c
+
+
+class TransformerForDiffusionReplica(nn.Module):
+    """DP's TransformerForDiffusion module tree (time_as_cond, obs_as_cond, causal), same state_dict keys."""
+
+    def __init__(self, input_dim, output_dim, horizon, n_obs_steps, cond_dim, n_layer, n_head, n_emb, n_cond_layers):
+        super().__init__()
+        self._dummy_variable = nn.Parameter()
+        t, t_cond = horizon, 1 + n_obs_steps
+        self.input_emb = nn.Linear(input_dim, n_emb)
+        self.pos_emb = nn.Parameter(torch.zeros(1, t, n_emb))
+        self.cond_obs_emb = nn.Linear(cond_dim, n_emb)
+        self.cond_pos_emb = nn.Parameter(torch.zeros(1, t_cond, n_emb))
+        self.n_emb = n_emb
+        if n_cond_layers > 0:
+            self.encoder = nn.TransformerEncoder(nn.TransformerEncoderLayer(
+                n_emb, n_head, 4 * n_emb, 0.0, activation="gelu", batch_first=True, norm_first=True), n_cond_layers)
+        else:
+            self.encoder = nn.Sequential(nn.Linear(n_emb, 4 * n_emb), nn.Mish(), nn.Linear(4 * n_emb, n_emb))
+        self.decoder = nn.TransformerDecoder(nn.TransformerDecoderLayer(
+            n_emb, n_head, 4 * n_emb, 0.0, activation="gelu", batch_first=True, norm_first=True), n_layer)
+        self.register_buffer("mask", causal_mask(t))
+        self.register_buffer("memory_mask", memory_mask(t, t_cond))
+        self.ln_f = nn.LayerNorm(n_emb)
+        self.head = nn.Linear(n_emb, output_dim)
+
+    def forward(self, sample, timestep, cond):
+        time_emb = sinusoidal(timestep, self.n_emb).unsqueeze(1)
+        cond_emb = torch.cat([time_emb, self.cond_obs_emb(cond)], dim=1)
+        memory = self.encoder(cond_emb + self.cond_pos_emb[:, :cond_emb.shape[1], :])
+        x = self.input_emb(sample) + self.pos_emb[:, :sample.shape[1], :]
+        x = self.decoder(tgt=x, memory=memory, tgt_mask=self.mask, memory_mask=self.memory_mask)
+        return self.head(self.ln_f(x))
+
+
+def randomize(net):
+    """Weights far from init so every parameter matters: N(0, 0.2), norms' weights around 1."""
+    for n, p in net.named_parameters():
+        if p.numel() == 0:
+            continue
+        p.data.normal_(0.0, 0.2)
+        if "norm" in n or "ln_f" in n:
+            p.data += 1.0 if n.endswith("weight") else 0.0
+
+
+def transformer_model_case(out_dir, name, n_cond_layers):
+    torch.manual_seed(99 + n_cond_layers)
+    cfg = {"input_dim": 2, "output_dim": 2, "horizon": 16, "n_obs_steps": 2, "cond_dim": 5, "n_layer": 2, "n_head": 4,
+           "n_emb": 32, "n_cond_layers": n_cond_layers}
+    net = TransformerForDiffusionReplica(**cfg).eval()
+    randomize(net)
+    sample, t, cond = torch.randn(3, 16, 2), torch.tensor([0.0, 17.0, 99.0]), torch.randn(3, 2, 5)
+    target = torch.randn(3, 16, 2)
+    out = net(sample, t, cond)
+    loss = F.mse_loss(out, target)
+    loss.backward()
+    tensors = {k: v for k, v in net.state_dict().items() if v.numel() > 0 and k not in ("mask", "memory_mask")}
+    tensors.update({"input.sample": sample, "input.timestep": t, "input.cond": cond, "input.target": target,
+                    "output": out, "loss": loss.reshape(1), "buffer.mask": net.mask, "buffer.memory_mask": net.memory_mask})
+    tensors.update({"grad." + n: p.grad for n, p in net.named_parameters() if p.numel() > 0})
+    write_safetensors(os.path.join(out_dir, name), tensors, {"magic": MAGIC, "config": json.dumps(cfg)})
+    print("wrote", os.path.join(out_dir, name), sum(p.numel() for p in net.parameters()), "parameters")
+
+
+def transformer_encoder_case(out_dir):
+    """nn.TransformerEncoder of pre-norm layers with a final LayerNorm and a key-padding mask."""
+    torch.manual_seed(2024)
+    cfg = {"d_model": 32, "n_head": 4, "n_layer": 2, "ffn": 64, "final_norm": True}
+    enc = nn.TransformerEncoder(nn.TransformerEncoderLayer(32, 4, 64, 0.0, activation="gelu", batch_first=True,
+                                                           norm_first=True), 2, norm=nn.LayerNorm(32),
+                                enable_nested_tensor=False).eval()
+    randomize(enc)
+    x = torch.randn(3, 5, 32)
+    pad = torch.tensor([[False] * 5, [False, False, False, True, True], [False, True, False, False, True]])
+    x.requires_grad_(True)
+    out = enc(x, src_key_padding_mask=pad)
+    r = torch.randn(3, 5, 32)
+    (out * r).sum().backward()
+    tensors = dict(enc.state_dict())
+    tensors.update({"input.x": x.detach(), "input.padding": pad.float(), "input.r": r, "output": out,
+                    "grad.input.x": x.grad})
+    tensors.update({"grad." + n: p.grad for n, p in enc.named_parameters()})
+    write_safetensors(os.path.join(out_dir, "transformer_encoder_small.safetensors"), tensors,
+                      {"magic": MAGIC, "config": json.dumps(cfg)})
+    print("wrote", os.path.join(out_dir, "transformer_encoder_small.safetensors"))
+
+
+def transformer_goldens(out_dir):
+    with open(os.path.join(out_dir, "transformer_ops.json"), "w") as f:
+        json.dump({"magic": MAGIC, "torch": torch.__version__, "cases": transformer_op_cases()}, f, indent=None)
+        f.write("\n")
+    print("wrote", os.path.join(out_dir, "transformer_ops.json"))
+    transformer_model_case(out_dir, "transformer_small.safetensors", 0)
+    transformer_model_case(out_dir, "transformer_small_cond_layers.safetensors", 1)
+    transformer_encoder_case(out_dir)
 
 
 if __name__ == "__main__":

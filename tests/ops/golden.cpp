@@ -37,8 +37,8 @@ void expect_close(std::span<const float> got, const nlohmann::json& want, float 
 }
 }  // namespace
 
-void check_golden(const std::string& case_name, const GoldenBuild& build, float rel_tol) {
-  const nlohmann::json c = load_golden("ops.json").at(case_name);
+void check_golden(const std::string& case_name, const GoldenBuild& build, float rel_tol, const std::string& file) {
+  const nlohmann::json c = load_golden(file).at(case_name);
   graph::Graph         g;
   std::map<std::string, graph::Tensor> x;
   for (const auto& [name, spec] : c["inputs"].items()) x[name] = g.input(name, shape_of(spec["shape"]));

@@ -17,6 +17,7 @@ nlohmann::json load_golden(const std::string& file);
 // Builds the op from the case's inputs (named as in the fixture), runs output and gradients with
 // the fast kernels and compares them with PyTorch's to rel_tol * max(1, max |torch|).
 using GoldenBuild = std::function<graph::Tensor(std::map<std::string, graph::Tensor>& x, const nlohmann::json& attrs)>;
-void check_golden(const std::string& case_name, const GoldenBuild& build, float rel_tol = 1e-5f);
+void check_golden(const std::string& case_name, const GoldenBuild& build, float rel_tol = 1e-5f,
+                  const std::string& file = "ops.json");
 
 }  // namespace loom::test

@@ -1,0 +1,86 @@
+// Benchmark (not a test): one training step of the PushT TransformerForDiffusion (pusht.md 3.5)
+// -- forward with dropout (p_drop_attn 0.01, a fresh seed per step), MSE on the noise, backward,
+// AdamW with DP's transformer settings -- on fixed random inputs.
+//   loom_bench_transformer_step [--batch 256] [--threads 2] [--steps 10] [--emb 256] [--layers 8]
+// Prints one JSON line (ms per step: median, min, max; samples/s; arena and naive bytes) and a
+// per-op profile on stderr.
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <string>
+#include <vector>
+
+#include "graph/optim.h"
+#include "graph/program.h"
+#include "graph/rng.h"
+#include "models/transformer/transformer_for_diffusion.h"
+#include "ops/ops.h"
+#include "runtime/tbb_parallel.h"
+
+using namespace loom;
+
+int main(int argc, char** argv) {
+  models::TransformerForDiffusionConfig cfg = models::transformer_lowdim_pusht();
+  int b = 256, threads = 2, steps = 10;
+  for (int i = 1; i + 1 < argc; i += 2) {
+    const std::string k = argv[i], v = argv[i + 1];
+    if (k == "--batch") b = std::stoi(v);
+    else if (k == "--threads") threads = std::stoi(v);
+    else if (k == "--steps") steps = std::stoi(v);
+    else if (k == "--emb") cfg.n_emb = std::stoi(v);
+    else if (k == "--layers") cfg.n_layer = std::stoi(v);
+    else { fmt::print(stderr, "unknown flag {}\n", k); return 2; }
+  }
+
+  graph::Graph  g;
+  graph::Tensor x     = g.input("noisy_action", {b, cfg.horizon, cfg.input_dim});
+  graph::Tensor t     = g.input("timestep", {b});
+  graph::Tensor cond  = g.input("cond", {b, cfg.n_obs_steps, cfg.cond_dim});
+  graph::Tensor noise = g.input("noise", {b, cfg.horizon, cfg.output_dim});
+  graph::Tensor seed  = ops::dropout_seed(g);
+  graph::Tensor loss  = ops::mse_loss(models::transformer_for_diffusion(graph::Scope(g), x, t, cond, cfg, {seed}), noise);
+  models::apply_dp_transformer_init(g, cfg);
+  auto                       params = g.params();
+  auto                       grads  = ops::gradients(loss, params);
+  std::vector<graph::Tensor> outs{loss};
+  outs.insert(outs.end(), grads.begin(), grads.end());
+  graph::ParamStore ps;
+  ps.init_from(g, 1);
+  runtime::TbbParallel par(threads);
+  graph::Program       p(g, outs, ps, {.workers = threads});
+  graph::Rng           rng(2);
+  for (float& v : p.input(x)) v = rng.normal();
+  for (float& v : p.input(noise)) v = rng.normal();
+  for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
+  for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
+  graph::AdamW opt(ps, {.lr = 1e-4, .beta1 = 0.9, .beta2 = 0.95, .weight_decay = 0.1});
+  for (const std::string& n : models::transformer_no_decay_params(g)) opt.exclude_from_weight_decay(n);
+  std::vector<std::span<const float>> gs;
+  for (const auto& gt : grads) gs.push_back(p.value(gt));
+
+  std::vector<double> ms;
+  for (int s = 0; s < steps + 2; ++s) {
+    ops::set_dropout_seed(p.input(seed), rng.next_u64());
+    const auto t0 = std::chrono::steady_clock::now();
+    p.run(par);
+    opt.step(gs, par);
+    const auto t1 = std::chrono::steady_clock::now();
+    if (s >= 2) ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+  }
+  p.set_profiling(true);
+  for (int s = 0; s < 3; ++s) p.run(par);
+  double total = 0;
+  for (const auto& ot : p.op_times()) total += ot.seconds;
+  for (const auto& ot : p.op_times())
+    fmt::print(stderr, "{:>22} {:8.2f} ms/run {:5.1f}%\n", ot.op, 1000.0 * ot.seconds / 3, 100.0 * ot.seconds / total);
+  std::vector<double> sorted = ms;
+  std::sort(sorted.begin(), sorted.end());
+  const double med = sorted[sorted.size() / 2];
+  fmt::print("{{\"model\": \"transformer_for_diffusion\", \"batch\": {}, \"threads\": {}, \"params\": {}, \"ms_median\": {:.2f}, "
+             "\"ms_min\": {:.2f}, \"ms_max\": {:.2f}, \"samples_per_s\": {:.1f}, \"arena_bytes\": {}, \"naive_bytes\": {}, "
+             "\"loss\": {:.4f}}}\n",
+             b, threads, g.param_count(), med, sorted.front(), sorted.back(), 1000.0 * b / med, p.plan().arena_bytes(),
+             p.plan().naive_bytes(), p.value(loss)[0]);
+  return 0;
+}
