@@ -47,7 +47,15 @@
   X(max_pool2d,             true)          \
   X(max_pool2d_backward,    false)         \
   X(spatial_softmax,        true)          \
-  X(spatial_softmax_backward, false)
+  X(spatial_softmax_backward, false)         \
+  X(layer_norm,             true)          \
+  X(layer_norm_backward,    false)         \
+  X(softmax,                true)          \
+  X(softmax_backward,       false)         \
+  X(dropout,                true)          \
+  X(attention,              true)          \
+  X(attention_backward,     false)         \
+  X(mask_constant,          false)
 
 namespace loom::ops {
 
