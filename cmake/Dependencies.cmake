@@ -12,6 +12,20 @@ find_package(spdlog 1.10 REQUIRED CONFIG)                       # spdlog::spdlog
 find_package(SUNDIALS 6.4 REQUIRED CONFIG COMPONENTS cvode arkode nvecserial sunlinsolspgmr
              sunlinsolpcg sunlinsolklu sunmatrixsparse sunnonlinsolnewton)
 find_package(MPI 3.1 COMPONENTS C)                              # MPI::MPI_C (optional: multi-machine runs)
+# GEMM backends (ops/gemm.h; measurements in docs/results.md). OpenBLAS: the OpenMP build, its
+# threads switched off at run time. oneDNN and libxsmm: measured by loom_bench_gemm only.
+find_library(OPENBLAS_LIBRARY NAMES openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
+find_path(OPENBLAS_INCLUDE_DIR cblas.h PATHS /usr/include/x86_64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)
+add_library(OpenBLAS::openblas UNKNOWN IMPORTED)
+set_target_properties(OpenBLAS::openblas PROPERTIES
+  IMPORTED_LOCATION "${OPENBLAS_LIBRARY}" INTERFACE_INCLUDE_DIRECTORIES "${OPENBLAS_INCLUDE_DIR}")
+find_package(dnnl 2.6 REQUIRED CONFIG)                          # DNNL::dnnl
+find_path(XSMM_INCLUDE_DIR libxsmm.h REQUIRED)
+find_library(XSMM_LIBRARY NAMES libxsmm.a xsmm REQUIRED)
+add_library(Xsmm::xsmm UNKNOWN IMPORTED)
+set_target_properties(Xsmm::xsmm PROPERTIES
+  IMPORTED_LOCATION "${XSMM_LIBRARY}" INTERFACE_INCLUDE_DIRECTORIES "${XSMM_INCLUDE_DIR}"
+  INTERFACE_LINK_LIBRARIES "OpenBLAS::openblas;pthread;rt;dl;m")
 find_package(GTest REQUIRED)                                    # GTest::gtest, GTest::gtest_main
 find_package(benchmark REQUIRED)                                # benchmark::benchmark
 

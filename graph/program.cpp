@@ -105,6 +105,12 @@ void Program::run(const Parallel& par, bool reference) {
   if (profiling_) ++profiled_runs_;
 }
 
+std::vector<int> Program::step_nodes() const {
+  std::vector<int> out;
+  for (const Step& s : steps_) out.push_back(s.node);
+  return out;
+}
+
 std::vector<Program::OpTime> Program::op_times() const {
   std::vector<OpTime> out;
   for (std::size_t k = 0; k < step_seconds_.size(); ++k) {

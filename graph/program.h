@@ -48,6 +48,7 @@ class Program {
   std::vector<OpTime> op_times() const;  // summed by op name, largest first
 
   const MemoryPlan& plan() const { return plan_; }
+  std::vector<int>  step_nodes() const;  // the nodes run() computes, in order
   int               steps() const { return static_cast<int>(steps_.size()); }
   const Graph&      graph() const { return g_; }
 

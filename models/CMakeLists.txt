@@ -1,4 +1,4 @@
-add_library(loom_models STATIC cond_unet1d.cpp diffusion/noise_scheduler.cpp normalizer.cpp
+add_library(loom_models STATIC cond_unet1d.cpp zoo.cpp diffusion/noise_scheduler.cpp normalizer.cpp
   policy/diffusion_policy.cpp)
 target_link_libraries(loom_models PUBLIC loom_ops loom_graph loom_common nlohmann_json::nlohmann_json PRIVATE loom_warnings)
 
@@ -6,5 +6,5 @@ target_link_libraries(loom_models PUBLIC loom_ops loom_graph loom_common nlohman
 add_executable(loom_bench_train_step bench/bench_train_step.cpp)
 target_link_libraries(loom_bench_train_step PRIVATE loom_models loom_runtime fmt::fmt loom_warnings)
 add_executable(loom_bench_gemm bench/bench_gemm.cpp)
-target_link_libraries(loom_bench_gemm PRIVATE loom_ops loom_runtime Eigen3::Eigen fmt::fmt loom_warnings)
+target_link_libraries(loom_bench_gemm PRIVATE loom_ops loom_runtime Eigen3::Eigen DNNL::dnnl Xsmm::xsmm gomp fmt::fmt loom_warnings)
 target_compile_options(loom_bench_gemm PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)  # see ops/CMakeLists.txt

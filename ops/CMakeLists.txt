@@ -1,6 +1,6 @@
 add_library(loom_ops STATIC op_table.cpp binary.cpp broadcast.cpp matmul.cpp conv1d.cpp group_norm.cpp
-            mish.cpp activation.cpp shape_ops.cpp embedding.cpp loss.cpp autodiff_ops.cpp)
-target_link_libraries(loom_ops PUBLIC loom_graph loom_common Eigen3::Eigen PRIVATE loom_warnings)
+            mish.cpp activation.cpp gemm.cpp shape_ops.cpp embedding.cpp loss.cpp autodiff_ops.cpp)
+target_link_libraries(loom_ops PUBLIC loom_graph loom_common Eigen3::Eigen PRIVATE Xsmm::xsmm OpenBLAS::openblas loom_warnings)
 # GCC 12 reports false -Wmaybe-uninitialized inside avx512fintrin.h when Eigen's AVX-512 GEMM and
 # packet math are inlined at -O3 -march=native (a known GCC 12 / Eigen 3.4 interaction).
 target_compile_options(loom_ops PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)

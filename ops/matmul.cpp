@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "ops/binary.h"
+#include "ops/gemm.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
 
@@ -38,22 +39,18 @@ void matmul_ref(const KernelCtx& c) {
     }
 }
 
-// fast: Eigen GEMM per block of kRowBlock output rows
+// fast: one sgemm per block of kRowBlock output rows (op(A)'s rows r0.. are A's rows, or with ta
+// its columns)
 void matmul_fast(const KernelCtx& c) {
   const auto&        at = c.node.attr<MatmulAttrs>();
   const Shape &      sa = in_shape(c, 0), &sb = in_shape(c, 1);
   const Dims         d  = dims_of(sa, sb, at);
-  const CMapR        A(in(c, 0), sa[0], sa[1]);
-  const CMapR        B(in(c, 1), sb[0], sb[1]);
   const std::int64_t blocks = (d.m + kRowBlock - 1) / kRowBlock;
   c.par.for_range(blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
     for (std::int64_t blk = lo; blk < hi; ++blk) {
       const std::int64_t r0 = blk * kRowBlock, rows = std::min(kRowBlock, d.m - r0);
-      MapR               Y(c.out + r0 * d.n, rows, d.n);
-      if (!at.ta && !at.tb) Y.noalias() = A.middleRows(r0, rows) * B;
-      else if (!at.ta)      Y.noalias() = A.middleRows(r0, rows) * B.transpose();
-      else if (!at.tb)      Y.noalias() = A.middleCols(r0, rows).transpose() * B;
-      else                  Y.noalias() = A.middleCols(r0, rows).transpose() * B.transpose();
+      const float*       a0 = in(c, 0) + (at.ta ? r0 : r0 * sa[1]);
+      sgemm(at.ta, at.tb, rows, d.n, d.k, 1.0f, a0, sa[1], in(c, 1), sb[1], 0.0f, c.out + r0 * d.n, d.n);
     }
   });
 }

@@ -34,6 +34,10 @@ loom_add_test(runtime_windows_test SOURCES runtime/windows_test.cpp LIBS loom_ru
 loom_add_test(ops_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/conv1d_test.cpp ops/elementwise_test.cpp
               ops/shape_ops_test.cpp LIBS loom_ops nlohmann_json::nlohmann_json)
 target_compile_definitions(ops_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
+loom_add_test(ops_gemm_test SOURCES ops/gemm_test.cpp LIBS loom_ops)
+loom_add_test(models_alloc_test SOURCES models/alloc_test.cpp LIBS loom_models loom_runtime)
+loom_add_test(tools_forward_profile_test SOURCES tools/forward_profile_test.cpp LIBS loom_graph)
+target_compile_definitions(tools_forward_profile_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(models_test SOURCES models/cond_unet1d_test.cpp LIBS loom_models)
 loom_add_test(graph_test SOURCES graph/optim_test.cpp graph/checkpoint_test.cpp graph/graph_test.cpp ops/golden.cpp
               LIBS loom_ops nlohmann_json::nlohmann_json)

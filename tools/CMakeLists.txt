@@ -10,6 +10,8 @@ add_executable(loom
   train_command.cpp
   eval_command.cpp
   profile_command.cpp
+  profile_model.cpp
+  forward_command.cpp
 )
 target_compile_definitions(loom PRIVATE LOOM_VERSION="${PROJECT_VERSION}" LOOM_BUILD_TYPE="${CMAKE_BUILD_TYPE}")
 target_link_libraries(loom PRIVATE loom_runtime loom_models loom_envs loom_common CLI11::CLI11

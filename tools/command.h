@@ -29,6 +29,7 @@ RunFn add_train_command(CLI::App& root);
 RunFn add_eval_command(CLI::App& root);
 RunFn add_replay_command(CLI::App& root);
 RunFn add_dataset_command(CLI::App& root);
-RunFn add_cloth_env_command(CLI::App& root);  // `loom cloth` (ClothFold episodes)
+RunFn add_cloth_env_command(CLI::App& root);
+RunFn add_forward_command(CLI::App& root);  // `loom forward` (any zoo model)  // `loom cloth` (ClothFold episodes)
 
 }  // namespace loom::tools

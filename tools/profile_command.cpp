@@ -1,6 +1,6 @@
 // `loom profile ...`: throughput benchmarks, printed as Markdown tables on stdout (logs on stderr).
 // A command group: each subject is one subcommand added in add_profile_command() (`profile env`
-// now; `profile model` joins the same list).
+// here; `profile model` in profile_model.cpp).
 //
 // `profile env --task pusht`: control steps per second of Batch<PushT> stepped by
 // runtime::EnvPool for every (envs, threads) pair. Workload "demos" (default): env i replays
@@ -196,11 +196,13 @@ std::pair<CLI::App*, RunFn> add_profile_env(CLI::App& profile) {
 
 }  // namespace
 
+std::pair<CLI::App*, RunFn> add_profile_model(CLI::App& profile);  // tools/profile_model.cpp
+
 RunFn add_profile_command(CLI::App& root) {
   CLI::App* profile = root.add_subcommand("profile", "Throughput benchmarks (Markdown tables on stdout)");
   profile->require_subcommand(1);
   // One line per profiled subject.
-  std::vector<std::pair<CLI::App*, RunFn>> subjects{add_profile_env(*profile)};
+  std::vector<std::pair<CLI::App*, RunFn>> subjects{add_profile_env(*profile), add_profile_model(*profile)};
   return [subjects] {
     for (const auto& [app, run] : subjects)
       if (app->parsed()) run();

@@ -1,0 +1,153 @@
+#include "ops/gemm.h"
+
+#include <Eigen/Core>
+#include <cblas.h>
+#include <libxsmm.h>
+
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <mutex>
+
+#include "common/error.h"
+
+extern "C" void openblas_set_num_threads(int);
+
+namespace loom::ops {
+
+namespace {
+
+using Index = Eigen::Index;
+
+// A per-thread packing buffer, 64-byte aligned, only ever grown.
+struct PackBuffer {
+  struct Free {
+    void operator()(float* p) const { std::free(p); }
+  };
+  std::unique_ptr<float, Free> data;
+  std::int64_t                 floats = 0;
+
+  float* get(std::int64_t need) {
+    if (need > floats) {
+      const std::int64_t n = std::max<std::int64_t>(need, std::int64_t{1} << 18);  // >= 1 MiB
+      data.reset(static_cast<float*>(std::aligned_alloc(64, static_cast<std::size_t>((n * 4 + 63) / 64 * 64))));
+      LOOM_CHECK(data != nullptr, "sgemm: cannot allocate a {}-float packing buffer", n);
+      floats = n;
+    }
+    return data.get();
+  }
+};
+
+thread_local PackBuffer t_pack;
+
+// Eigen's level-3 blocking with the packing buffers supplied by us instead of malloc'd per call.
+class Blocking : public Eigen::internal::level3_blocking<float, float> {
+ public:
+  Blocking(Index rows, Index cols, Index depth) {
+    m_mc = rows, m_nc = cols, m_kc = depth;
+    Eigen::internal::computeProductBlockingSizes<float, float, 1, Index>(m_kc, m_mc, m_nc, Index{1});
+    float* p  = t_pack.get(m_kc * m_mc + m_kc * m_nc + 32);
+    m_blockA  = p;
+    m_blockB  = p + (m_kc * m_mc + 15) / 16 * 16;
+  }
+};
+
+// Column-major view of the row-major product: C^T [n, m] = op(B)^T [n, k] op(A)^T [k, m], so
+// Eigen's column-major GEMM runs with lhs = B and rhs = A and no copies.
+template <int LhsOrder, int RhsOrder>
+void eigen_run(std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a, std::int64_t lda,
+               const float* b, std::int64_t ldb, float* c, std::int64_t ldc) {
+  Blocking blocking(n, m, k);
+  Eigen::internal::general_matrix_matrix_product<Index, float, LhsOrder, false, float, RhsOrder, false, Eigen::ColMajor,
+                                                 1>::run(n, m, k, b, ldb, a, lda, c, 1, ldc, alpha, blocking, nullptr);
+}
+
+void scale_c(std::int64_t m, std::int64_t n, float beta, float* c, std::int64_t ldc) {
+  if (beta == 1.0f) return;
+  for (std::int64_t i = 0; i < m; ++i) {
+    float* row = c + i * ldc;
+    if (beta == 0.0f) std::memset(row, 0, static_cast<std::size_t>(n) * 4);
+    else
+      for (std::int64_t j = 0; j < n; ++j) row[j] *= beta;
+  }
+}
+
+void sgemm_eigen(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a,
+                 std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc) {
+  scale_c(m, n, beta, c, ldc);
+  if (k == 0) return;
+  // B row-major [k, n] is column-major [n, k]: ColMajor lhs; stored [n, k] (tb): RowMajor.
+  constexpr int C = Eigen::ColMajor, R = Eigen::RowMajor;
+  if (!tb && !ta) eigen_run<C, C>(m, n, k, alpha, a, lda, b, ldb, c, ldc);
+  else if (!tb)   eigen_run<C, R>(m, n, k, alpha, a, lda, b, ldb, c, ldc);
+  else if (!ta)   eigen_run<R, C>(m, n, k, alpha, a, lda, b, ldb, c, ldc);
+  else            eigen_run<R, R>(m, n, k, alpha, a, lda, b, ldb, c, ldc);
+}
+
+void sgemm_openblas(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a,
+                    std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc) {
+  static std::once_flag once;
+  std::call_once(once, [] { openblas_set_num_threads(1); });  // loom's work items are the parallelism
+  cblas_sgemm(CblasRowMajor, ta ? CblasTrans : CblasNoTrans, tb ? CblasTrans : CblasNoTrans, static_cast<int>(m),
+              static_cast<int>(n), static_cast<int>(k), alpha, a, static_cast<int>(lda), b, static_cast<int>(ldb), beta,
+              c, static_cast<int>(ldc));
+}
+
+// libxsmm's JIT covers the column-major NN and NT cases, i.e. row-major NN and TN (op(B) = B),
+// alpha = 1 and beta 0 or 1. Kernels are generated once per (shape, strides) and cached by libxsmm;
+// after that a call is a registry lookup and the kernel, with no allocation.
+bool xsmm_supports(bool tb, float alpha, float beta) { return !tb && alpha == 1.0f && (beta == 0.0f || beta == 1.0f); }
+
+bool sgemm_xsmm(bool ta, std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
+                const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc) {
+  static std::once_flag once;
+  std::call_once(once, [] { libxsmm_init(); });
+  const float           one = 1.0f;
+  const int             flags = ta ? LIBXSMM_GEMM_FLAG_TRANS_B : 0;
+  const libxsmm_blasint xm = static_cast<libxsmm_blasint>(n), xn = static_cast<libxsmm_blasint>(m),
+                        xk = static_cast<libxsmm_blasint>(k), xlda = static_cast<libxsmm_blasint>(ldb),
+                        xldb = static_cast<libxsmm_blasint>(lda), xldc = static_cast<libxsmm_blasint>(ldc);
+  const libxsmm_smmfunction f = libxsmm_smmdispatch(xm, xn, xk, &xlda, &xldb, &xldc, &one, &beta, &flags, nullptr);
+  if (f == nullptr) return false;
+  f(b, a, c);  // column-major C^T [n, m] (+)= B^T [n, k] op(A)^T [k, m]
+  return true;
+}
+
+}  // namespace
+
+// Measured (docs/results.md, "GEMM backends"): on the U-Net's shapes libxsmm's JIT kernels are the
+// fastest allocation-free choice (about 1.6x Eigen's, 2.2x OpenBLAS's AVX2 kernels that
+// OPENBLAS_CORETYPE=Haswell selects); oneDNN's dnnl_sgemm is as fast but mallocs its packing
+// buffer on every call. Eigen takes what libxsmm cannot do (op(B) = B^T, alpha != 1).
+GemmBackend gemm_backend_for(bool /*ta*/, bool tb, std::int64_t /*m*/, std::int64_t /*n*/, std::int64_t k) {
+  return !tb && k <= 8192 ? GemmBackend::xsmm : GemmBackend::eigen;
+}
+
+const char* gemm_backend_name(GemmBackend b) {
+  switch (b) {
+    case GemmBackend::eigen: return "eigen";
+    case GemmBackend::openblas: return "openblas";
+    case GemmBackend::xsmm: return "xsmm";
+    case GemmBackend::automatic: return "automatic";
+  }
+  return "?";
+}
+
+void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha,
+                const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c,
+                std::int64_t ldc) {
+  if (m <= 0 || n <= 0) return;
+  if (backend == GemmBackend::automatic) backend = gemm_backend_for(ta, tb, m, n, k);
+  if (backend == GemmBackend::xsmm && xsmm_supports(tb, alpha, beta) &&
+      sgemm_xsmm(ta, m, n, k, a, lda, b, ldb, beta, c, ldc))
+    return;
+  if (backend == GemmBackend::openblas) sgemm_openblas(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+  else sgemm_eigen(ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+void sgemm(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a,
+           std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc) {
+  sgemm_with(GemmBackend::automatic, ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+}  // namespace loom::ops

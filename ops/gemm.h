@@ -1,0 +1,46 @@
+// One SGEMM entry point for every fast kernel that multiplies matrices (matmul, conv1d and its
+// gradients, and conv2d when it lands): row-major operands, optional transposes, alpha/beta and
+// leading dimensions, like cblas_sgemm(CblasRowMajor, ...).
+//
+//   C [m, n] = alpha * op(A) [m, k] * op(B) [k, n] + beta * C
+//   op(A) = ta ? A^T : A, with A stored row-major as ta ? [k, m] : [m, k] with row stride lda
+//   (same for B with tb and ldb; C has row stride ldc)
+//
+// Contract for callers (determinism): one call runs on the calling thread only -- no BLAS threads,
+// ever -- and its result depends only on the operands and the shape, never on which worker calls
+// it. Kernels get parallelism by splitting their output into fixed-size blocks and calling sgemm
+// once per block (ops/kernel.h, graph/parallel.h).
+//
+// Allocation: after the first call on a thread, sgemm allocates nothing. Packing buffers are one
+// per-thread buffer, grown to the largest block size seen and then kept (warm-up sizes it).
+//
+// Backends. The default is chosen per shape from measurements on this machine (docs/results.md,
+// "GEMM backends"; models/bench/bench_gemm.cpp reproduces them); sgemm_with() forces one, for
+// benchmarks and tests. Every backend gives the same result to rounding, not bit for bit, so the
+// choice must depend on the shape alone (it does) for runs to stay reproducible.
+#pragma once
+
+#include <cstdint>
+#include <span>
+
+namespace loom::ops {
+
+enum class GemmBackend {
+  eigen,     // Eigen 3.4's packed GEBP kernels (AVX-512 with -march=native), our packing buffers
+  openblas,  // OpenBLAS cblas_sgemm, its threading switched off (kernels per OPENBLAS_CORETYPE)
+  xsmm,      // libxsmm 1.17 JIT kernels: op(A) B with alpha 1, beta 0 or 1 (else falls back to eigen)
+  automatic, // per shape, see gemm.cpp
+};
+
+void sgemm(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a,
+           std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc);
+
+void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha,
+                const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c,
+                std::int64_t ldc);
+
+// Which backend sgemm() uses for this shape.
+GemmBackend gemm_backend_for(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k);
+const char* gemm_backend_name(GemmBackend b);
+
+}  // namespace loom::ops

@@ -1,0 +1,84 @@
+// ops/gemm.h: every backend against a double-precision reference, for all four transpose cases,
+// leading dimensions wider than the matrices and alpha/beta; the automatic choice is bit-identical
+// whichever thread calls it.
+#include "ops/gemm.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <thread>
+#include <vector>
+
+#include "graph/rng.h"
+
+namespace loom::ops {
+namespace {
+
+struct Problem {
+  bool               ta, tb;
+  std::int64_t       m, n, k, lda, ldb, ldc;
+  std::vector<float> a, b, c0;
+};
+
+Problem make(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, std::uint64_t seed) {
+  Problem p{ta, tb, m, n, k, (ta ? m : k) + 3, (tb ? k : n) + 5, n + 7, {}, {}, {}};
+  graph::Rng rng(seed);
+  p.a.resize(static_cast<std::size_t>((ta ? k : m) * p.lda));
+  p.b.resize(static_cast<std::size_t>((tb ? n : k) * p.ldb));
+  p.c0.resize(static_cast<std::size_t>(m * p.ldc));
+  for (float& v : p.a) v = rng.uniform(-1, 1);
+  for (float& v : p.b) v = rng.uniform(-1, 1);
+  for (float& v : p.c0) v = rng.uniform(-1, 1);
+  return p;
+}
+
+// C = alpha op(A) op(B) + beta C in double, written independently of gemm.cpp
+std::vector<double> reference(const Problem& p, float alpha, float beta) {
+  std::vector<double> c(p.c0.begin(), p.c0.end());
+  for (std::int64_t i = 0; i < p.m; ++i)
+    for (std::int64_t j = 0; j < p.n; ++j) {
+      double s = 0;
+      for (std::int64_t q = 0; q < p.k; ++q) {
+        const double av = p.ta ? p.a[static_cast<std::size_t>(q * p.lda + i)] : p.a[static_cast<std::size_t>(i * p.lda + q)];
+        const double bv = p.tb ? p.b[static_cast<std::size_t>(j * p.ldb + q)] : p.b[static_cast<std::size_t>(q * p.ldb + j)];
+        s += av * bv;
+      }
+      double& cv = c[static_cast<std::size_t>(i * p.ldc + j)];
+      cv = alpha * s + beta * cv;
+    }
+  return c;
+}
+
+std::vector<float> run(GemmBackend be, const Problem& p, float alpha, float beta) {
+  std::vector<float> c = p.c0;
+  sgemm_with(be, p.ta, p.tb, p.m, p.n, p.k, alpha, p.a.data(), p.lda, p.b.data(), p.ldb, beta, c.data(), p.ldc);
+  return c;
+}
+
+TEST(Gemm, EveryBackendMatchesDoubleReference) {
+  for (GemmBackend be : {GemmBackend::eigen, GemmBackend::openblas, GemmBackend::xsmm, GemmBackend::automatic})
+    for (int t = 0; t < 4; ++t)
+      for (auto [m, n, k] : {std::array<std::int64_t, 3>{1, 1, 1}, {7, 13, 5}, {64, 256, 320}, {130, 67, 301}})
+        for (auto [alpha, beta] : {std::pair{1.0f, 0.0f}, {1.0f, 1.0f}, {0.5f, -2.0f}}) {
+          const Problem p   = make(t & 1, t & 2, m, n, k, static_cast<std::uint64_t>(m * 31 + n + k));
+          const auto    ref = reference(p, alpha, beta);
+          const auto    got = run(be, p, alpha, beta);
+          double        err = 0;
+          for (std::size_t i = 0; i < got.size(); ++i) err = std::max(err, std::abs(got[i] - ref[i]));
+          // the padding columns of C (j >= n) must be untouched: ref keeps c0 there
+          EXPECT_LT(err, 2e-6 * std::sqrt(static_cast<double>(k)) + 1e-6)
+              << gemm_backend_name(be) << " ta " << (t & 1) << " tb " << (t & 2) << " " << m << "x" << n << "x" << k
+              << " alpha " << alpha << " beta " << beta;
+        }
+}
+
+TEST(Gemm, SameBitsOnAnyThread) {
+  const Problem      p    = make(false, false, 64, 256, 320, 9);
+  const auto         mine = run(GemmBackend::automatic, p, 1.0f, 0.0f);
+  std::vector<float> other;
+  std::thread([&] { other = run(GemmBackend::automatic, p, 1.0f, 0.0f); }).join();
+  EXPECT_EQ(mine, other);
+}
+
+}  // namespace
+}  // namespace loom::ops
