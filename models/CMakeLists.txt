@@ -1,4 +1,4 @@
-add_library(loom_models STATIC cond_unet1d.cpp diffusion/noise_scheduler.cpp normalizer.cpp
+add_library(loom_models STATIC cond_unet1d.cpp zoo.cpp diffusion/noise_scheduler.cpp normalizer.cpp
   policy/diffusion_policy.cpp policy/obs_encoder.cpp policy/encoders.cpp vision/resnet18_gn.cpp
   transformer/mlp.cpp transformer/transformer_layers.cpp transformer/transformer_encoder.cpp
   transformer/transformer_for_diffusion.cpp)
@@ -8,7 +8,7 @@ target_link_libraries(loom_models PUBLIC loom_ops loom_graph loom_common nlohman
 add_executable(loom_bench_train_step bench/bench_train_step.cpp)
 target_link_libraries(loom_bench_train_step PRIVATE loom_models loom_runtime fmt::fmt loom_warnings)
 add_executable(loom_bench_gemm bench/bench_gemm.cpp)
-target_link_libraries(loom_bench_gemm PRIVATE loom_ops loom_runtime Eigen3::Eigen fmt::fmt loom_warnings)
+target_link_libraries(loom_bench_gemm PRIVATE loom_ops loom_runtime Eigen3::Eigen DNNL::dnnl Xsmm::xsmm gomp fmt::fmt loom_warnings)
 target_compile_options(loom_bench_gemm PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)  # see ops/CMakeLists.txt
 add_executable(loom_bench_resnet bench/bench_resnet.cpp)
 target_link_libraries(loom_bench_resnet PRIVATE loom_models loom_runtime fmt::fmt loom_warnings)

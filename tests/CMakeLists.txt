@@ -39,6 +39,10 @@ loom_add_test(ops_vision_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/conv
 target_compile_definitions(ops_vision_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(models_vision_test SOURCES models/resnet18_gn_test.cpp LIBS loom_models loom_runtime nlohmann_json::nlohmann_json)
 target_compile_definitions(models_vision_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
+loom_add_test(ops_gemm_test SOURCES ops/gemm_test.cpp LIBS loom_ops)
+loom_add_test(models_alloc_test SOURCES models/alloc_test.cpp LIBS loom_models loom_runtime)
+loom_add_test(tools_forward_profile_test SOURCES tools/forward_profile_test.cpp LIBS loom_graph)
+target_compile_definitions(tools_forward_profile_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(models_test SOURCES models/cond_unet1d_test.cpp LIBS loom_models)
 loom_add_test(ops_transformer_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/transformer_ops_test.cpp
               LIBS loom_ops loom_runtime nlohmann_json::nlohmann_json)
