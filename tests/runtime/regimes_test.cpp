@@ -219,7 +219,7 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
   const TrainingData data = two_demos_with_images();
   for (const char* regime : {"image", "privileged"}) {
     const auto policy = tiny(regime);
-    const auto root   = scratch_dir(std::string("regimes_") + regime);
+    const auto root   = test::scratch_dir(std::string("regimes_") + regime);
     train_policy(policy, tiny_train(1), data, root / "t1", false);
     train_policy(policy, tiny_train(2), data, root / "t2", false);
     const auto want = slurp(root / "t1/checkpoint.safetensors");
@@ -235,7 +235,7 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
 
 TEST(Regimes, PrivilegedPolicyActsFromImagesAlone) {
   const TrainingData data = two_demos_with_images();
-  const auto         root = scratch_dir("regimes_act");
+  const auto         root = test::scratch_dir("regimes_act");
   train_policy(tiny("privileged"), tiny_train(2), data, root / "p", false);
   PolicyRunner runner(root / "p/checkpoint.safetensors", 2, 2);
   EXPECT_TRUE(runner.needs_images());
