@@ -12,9 +12,9 @@ namespace loom::ops {
 
 namespace {
 
-constexpr std::int64_t kMinCols       = 144;        // conv2d, conv2d_dx: GEMM columns per item (at least)
-constexpr std::int64_t kDwMaxBlock    = 64;         // conv2d_dw: (ci, kh, kw) columns per item (at most)
-constexpr std::int64_t kDwScratchCap  = 8 << 20;    // conv2d_dw: per-worker im2col floats (soft cap)
+constexpr std::int64_t kMinCols     = 144;   // conv2d, conv2d_dx: GEMM columns per item (at least)
+constexpr std::int64_t kDwBlock     = 64;    // conv2d_dw: (ci, kh, kw) columns of dw per item (at most)
+constexpr std::int64_t kDwInnerCols = 4096;  // conv2d_dw: GEMM inner size per step (images x Ho*Wo)
 
 struct Geo {
   std::int64_t b, ci, h, w, co, ho, wo, kh, kw;
@@ -252,21 +252,19 @@ void conv2d_dw_ref(const KernelCtx& c) {
         }
 }
 
-// columns of dw per item: 64, halved (down to 16) while the block's im2col rows over the whole
-// batch would exceed kDwScratchCap floats
-std::int64_t dw_block(const Geo& g) {
-  const std::int64_t n = g.b * g.hw();
-  std::int64_t       w = kDwMaxBlock;
-  while (w > 16 && w * n > kDwScratchCap) w /= 2;
-  return std::min(w, g.cik());
-}
+std::int64_t dw_block(const Geo& g) { return std::min(kDwBlock, g.cik()); }
+// images per inner step of conv2d_dw: a GEMM with inner size B*Ho*Wo streams operands far larger
+// than the caches (measured 21-26 GFLOP/s against ~120 at inner size 4K, one thread), so the
+// batch is taken in steps of about kDwInnerCols columns, accumulated in a fixed order
+std::int64_t dw_step_images(const Geo& g) { return std::clamp<std::int64_t>(kDwInnerCols / g.hw(), 1, g.b); }
 
 // (1) dy [B, Co, Ho*Wo] regathered into dyg [Co, B*Ho*Wo] (shared scratch, one image per item);
-// (2) each item owns a block of (ci, kh, kw) columns of dw: their im2col rows over the batch,
-// cols [w, B*Ho*Wo], then dw[:, block] = dyg cols^T in one GEMM
+// (2) each item owns a block of (ci, kh, kw) columns of dw and walks the batch in steps of
+// dw_step_images: the block's im2col rows for the step's images, cols [w, nb*Ho*Wo], then
+// dw[:, block] (+)= dyg[:, step] cols^T -- one writer per element, steps summed in order
 void conv2d_dw_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv2dAttrs>());
-  const std::int64_t hw = g.hw(), cik = g.cik(), n = g.b * hw, blk_w = dw_block(g);
+  const std::int64_t hw = g.hw(), cik = g.cik(), n = g.b * hw, blk_w = dw_block(g), step = dw_step_images(g);
   float*             dyg = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {
     for (std::int64_t b = lo; b < hi; ++b)
@@ -275,23 +273,31 @@ void conv2d_dw_fast(const KernelCtx& c) {
         std::copy(src, src + hw, dyg + co * n + b * hw);
       }
   });
-  using Strided = Eigen::Map<MatR, 0, Eigen::OuterStride<>>;
+  using Strided  = Eigen::Map<MatR, 0, Eigen::OuterStride<>>;
+  using CStrided = Eigen::Map<const MatR, 0, Eigen::OuterStride<>>;
   c.par.for_range((cik + blk_w - 1) / blk_w, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
-    float* col = c.scratch + worker * c.scratch_floats;  // [w, B*hw]
+    float* col = c.scratch + worker * c.scratch_floats;  // [w, step*hw]
     for (std::int64_t blk = lo; blk < hi; ++blk) {
       const std::int64_t r0 = blk * blk_w, w = std::min(blk_w, cik - r0);
-      for (std::int64_t r = 0; r < w; ++r) {
-        const std::int64_t ci = (r0 + r) / (g.kh * g.kw), i = (r0 + r) / g.kw % g.kh, j = (r0 + r) % g.kw;
-        for (std::int64_t b = 0; b < g.b; ++b) im2col_row(col + r * n + b * hw, in(c, 1) + (b * g.ci + ci) * g.h * g.w, g, i, j);
+      Strided            dw(c.out + r0, g.co, w, Eigen::OuterStride<>(cik));
+      for (std::int64_t b0 = 0; b0 < g.b; b0 += step) {
+        const std::int64_t nb = std::min(step, g.b - b0), kn = nb * hw;
+        for (std::int64_t r = 0; r < w; ++r) {
+          const std::int64_t ci = (r0 + r) / (g.kh * g.kw), i = (r0 + r) / g.kw % g.kh, j = (r0 + r) % g.kw;
+          for (std::int64_t b = 0; b < nb; ++b)
+            im2col_row(col + r * kn + b * hw, in(c, 1) + ((b0 + b) * g.ci + ci) * g.h * g.w, g, i, j);
+        }
+        const CStrided dys(dyg + b0 * hw, g.co, kn, Eigen::OuterStride<>(n));
+        if (b0 == 0) dw.noalias() = dys * CMapR(col, w, kn).transpose();
+        else dw.noalias() += dys * CMapR(col, w, kn).transpose();
       }
-      Strided(c.out + r0, g.co, w, Eigen::OuterStride<>(cik)).noalias() = CMapR(dyg, g.co, n) * CMapR(col, w, n).transpose();
     }
   });
 }
 
 std::int64_t conv2d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv2dAttrs>());
-  return dw_block(g) * g.b * g.hw();
+  return dw_block(g) * dw_step_images(g) * g.hw();
 }
 std::int64_t conv2d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
   return gr.node(n.inputs[0]).shape.numel();  // dyg [Co, B*Ho*Wo]

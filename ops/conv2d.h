@@ -11,10 +11,9 @@
 //                      the 3x3 maps of ResNet's last stage give a GEMM at least 144 columns wide;
 //                      with nb = 1 the GEMM writes straight into y (NCHW is [Co, Ho*Wo] per image);
 //   conv2d_dw:         dy regathered once to [Co, B*Ho*Wo] (shared scratch); then one block of
-//                      (ci, kh, kw) columns of dw per item, im2col rows over the whole batch and
-//                      one GEMM with inner size B*Ho*Wo: one writer per element, no reduction
-//                      across items. The block (64 columns) shrinks (to >= 16) for big B*Ho*Wo so the
-//                      per-worker scratch stays under ~16 M floats.
+//                      64 (ci, kh, kw) columns of dw per item: im2col rows and a GEMM per step of
+//                      ~4096 inner columns (whole images), accumulated in batch order -- one
+//                      writer per element, no reduction across items, cache-sized operands.
 #pragma once
 
 #include "graph/graph.h"

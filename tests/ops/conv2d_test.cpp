@@ -61,6 +61,13 @@ TEST(Conv2d, ChunkedBatchesAndBlocksMatchRefAndSplit) {
   }
 }
 
+TEST(Conv2d, DwBatchStepsMatchRefAndSplit) {  // 130x64 outputs: > 4096 inner columns per image, 3 steps
+  const OpCase c{.inputs = {{{3, 2, 130, 64}}, {{3, 3, 130, 64}}},
+                 .build  = [](const std::vector<Tensor>& x) { return ops::conv2d_dw(x[0], x[1], 3, 3, 1, 1); }};
+  check_fast_matches_ref(c);
+  check_split_invariance(c);
+}
+
 TEST(Conv2d, LargeChannelCountsMatchRef) {  // Eigen's GEMM blocking paths
   check_fast_matches_ref({.inputs = {{{2, 96, 5, 5}}, {{80, 96, 3, 3}}},
                           .build  = [](const std::vector<Tensor>& x) { return ops::conv2d(x[0], x[1], 1, 1); },
