@@ -191,8 +191,11 @@ TrainingData two_demos_with_images() {
   }
   t.actions.assign(act.begin(), act.begin() + static_cast<std::ptrdiff_t>(rows * 2));
   t.image_size = 96;
-  t.images.resize(rows * 96 * 96 * 3);
-  envs::ZarrArray::open(z / "data/img").read_rows(0, ends[1], std::as_writable_bytes(std::span(t.images)));
+  // The Zarr stores the frames as float32 pixel values 0..255.
+  std::vector<float> img(rows * 96 * 96 * 3);
+  envs::ZarrArray::open(z / "data/img").read_rows(0, ends[1], std::as_writable_bytes(std::span(img)));
+  t.images.resize(img.size());
+  for (std::size_t i = 0; i < img.size(); ++i) t.images[i] = static_cast<std::uint8_t>(img[i]);
   return t;
 }
 
@@ -217,9 +220,10 @@ std::string slurp(const fs::path& p) {
 
 TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
   const TrainingData data = two_demos_with_images();
+  const auto         base = test::scratch_dir();
   for (const char* regime : {"image", "privileged"}) {
     const auto policy = tiny(regime);
-    const auto root   = test::scratch_dir(std::string("regimes_") + regime);
+    const auto root   = base / regime;
     train_policy(policy, tiny_train(1), data, root / "t1", false);
     train_policy(policy, tiny_train(2), data, root / "t2", false);
     const auto want = slurp(root / "t1/checkpoint.safetensors");
@@ -235,7 +239,7 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
 
 TEST(Regimes, PrivilegedPolicyActsFromImagesAlone) {
   const TrainingData data = two_demos_with_images();
-  const auto         root = test::scratch_dir("regimes_act");
+  const auto         root = test::scratch_dir();
   train_policy(tiny("privileged"), tiny_train(2), data, root / "p", false);
   PolicyRunner runner(root / "p/checkpoint.safetensors", 2, 2);
   EXPECT_TRUE(runner.needs_images());
