@@ -7,6 +7,7 @@ add_executable(loom
   env_command.cpp
   replay_command.cpp
   cloth_env_command.cpp
+  demos_command.cpp
   train_command.cpp
   eval_command.cpp
   profile_command.cpp

@@ -1,9 +1,13 @@
-// `loom cloth`: run one ClothFold episode (random, scripted-expert or still policy) and write a
-// per-step CSV (normalized performance, performance, reward, failure); --dump also writes every
-// step's particle positions so the metric can be recomputed independently.
+// `loom env clothfold` (and its older alias `loom cloth`): run one ClothFold episode (actions from
+// a CSV, or the random, scripted-expert or still policy) and write a per-step CSV (normalized
+// performance, performance, reward, failure). --dump writes every step's particle positions (a
+// loom HDF5 dataset with one demo if the name ends in .h5, else CSV) so the metric can be
+// recomputed independently; --video an H.264 MP4 of a larger view than the policy's images.
 #include <spdlog/spdlog.h>
 
+#include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
 
 #include "common/atomic_file.h"
@@ -11,6 +15,8 @@
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
+#include "envs/dataset/hdf5_dataset.h"
+#include "envs/video.h"
 #include "tools/command.h"
 
 namespace loom::tools {
@@ -22,8 +28,47 @@ struct ClothOptions {
   std::uint64_t seed       = 0;
   std::string   policy     = "random";
   int           steps      = 100;
-  std::string   variations, out, dump;
+  std::string   variations, out, dump, actions, video;
+  int           video_size = 480;  // px, square
 };
+
+// Rows of 8 normalized actions; an optional header line (anything not starting with a number).
+std::vector<std::array<float, 8>> read_actions(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) fail("cannot open actions file '{}'", path);
+  std::vector<std::array<float, 8>> rows;
+  std::string                       line;
+  int                               lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    if (line.empty()) continue;
+    if (lineno == 1 && !(std::isdigit(static_cast<unsigned char>(line[0])) || line[0] == '-' || line[0] == '+' || line[0] == '.'))
+      continue;  // header
+    std::array<float, 8> a{};
+    std::stringstream    ss(line);
+    std::string          cell;
+    int                  k = 0;
+    while (std::getline(ss, cell, ',')) {
+      if (k >= 8) fail("{} line {}: expected 8 comma-separated actions, got more", path, lineno);
+      try {
+        std::size_t used = 0;
+        a[static_cast<std::size_t>(k)] = std::stof(cell, &used);
+        if (cell.find_first_not_of(" \t\r", used) != std::string::npos) throw std::invalid_argument(cell);
+      } catch (const std::exception&) {
+        fail("{} line {} column {}: '{}' is not a number", path, lineno, k + 1, cell);
+      }
+      ++k;
+    }
+    if (k != 8) fail("{} line {}: expected 8 comma-separated actions, got {}", path, lineno, k);
+    rows.push_back(a);
+  }
+  if (rows.empty()) fail("actions file '{}' has no rows", path);
+  return rows;
+}
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
 
 void run_cloth(const ClothOptions& o) {
   using namespace envs::cloth;
@@ -38,18 +83,47 @@ void run_cloth(const ClothOptions& o) {
   std::mt19937_64                        rng(o.seed ^ 0x5eedull);
   std::uniform_real_distribution<float>  u(-1.0f, 1.0f);
   std::vector<float>                     a(8, 0.0f);
+  std::vector<std::array<float, 8>>      given;
+  int                                    steps = o.steps;
+  if (!o.actions.empty()) {
+    given = read_actions(o.actions);
+    steps = static_cast<int>(given.size());
+  }
+  const bool dump_h5 = ends_with(o.dump, ".h5");
+  std::vector<float> dump_pos, dump_act;  // [T+1, n, 3], [T+1, 8] (row 0: the reset, no action)
+  std::unique_ptr<envs::VideoWriter> video;
+  std::vector<std::uint8_t>          frame;
+  if (!o.video.empty()) {
+    video = std::make_unique<envs::VideoWriter>(
+        o.video, envs::VideoConfig{.width = o.video_size, .height = o.video_size, .fps = 1.0 / (cfg.action_repeat * cfg.frame_dt)});
+    frame.resize(static_cast<std::size_t>(o.video_size) * o.video_size * 3);
+  }
+  auto add_frame = [&] {
+    if (!video) return;
+    env.render(o.video_size, frame);
+    video->write(frame);
+  };
+  add_frame();
   std::string csv = "step,normalized_performance,performance,reward,failed,failure\n", dump;
   auto        add_dump = [&](int t) {
     if (o.dump.empty()) return;
+    if (dump_h5) {
+      const Eigen::VectorXd x = env.positions();
+      for (Eigen::Index i = 0; i < x.size(); ++i) dump_pos.push_back(static_cast<float>(x[i]));
+      for (float v : a) dump_act.push_back(t == 0 ? 0.0f : v);
+      return;
+    }
     const Eigen::VectorXd x = env.positions();
     for (int p = 0; p < env.dimx() * env.dimy(); ++p)
       dump += fmt::format("{},{},{},{:.9g},{:.9g},{:.9g}\n", t, p / env.dimx(), p % env.dimx(), x[3 * p],
                           x[3 * p + 1], x[3 * p + 2]);
   };
-  if (!o.dump.empty()) dump = "step,row,col,x,y,z\n";
+  if (!o.dump.empty() && !dump_h5) dump = "step,row,col,x,y,z\n";
   add_dump(0);
-  for (int t = 1; t <= o.steps; ++t) {
-    if (o.policy == "expert") expert.act(env, a);
+  const int dimx0 = env.dimx(), dimy0 = env.dimy();
+  for (int t = 1; t <= steps; ++t) {
+    if (!given.empty()) std::copy(given[static_cast<std::size_t>(t - 1)].begin(), given[static_cast<std::size_t>(t - 1)].end(), a.begin());
+    else if (o.policy == "expert") expert.act(env, a);
     else if (o.policy == "random") for (float& v : a) v = u(rng);
     const envs::StepOutcome r = env.step(a, slot);
     if (r.failed) {
@@ -60,26 +134,60 @@ void run_cloth(const ClothOptions& o) {
                        batch.buffers().field<float>("performance")[0], r.reward, r.failed ? 1 : 0,
                        batch.buffers().field<float>("failure")[0]);
     add_dump(t);
+    add_frame();
   }
   write_file_atomically(o.out, csv);
-  if (!o.dump.empty()) write_file_atomically(o.dump, dump);
-  spdlog::info("clothfold {}x{}, {} steps, final normalized performance {:.4f}", env.dimx(), env.dimy(), o.steps,
+  if (!o.dump.empty() && !dump_h5) write_file_atomically(o.dump, dump);
+  if (dump_h5) {
+    // A failure resets the env (possibly to another size): the dump then holds only whole-grid rows
+    // of the first cloth, so it is refused rather than written wrong.
+    if (env.dimx() != dimx0 || env.dimy() != dimy0) fail("--dump: the cloth was reset to another size after a failure");
+    envs::Episode ep;
+    ep.seed                          = static_cast<std::int64_t>(o.seed);
+    const auto T1                    = static_cast<std::int64_t>(steps + 1);
+    ep.arrays["actions"]             = envs::Array::f32({T1, 8}, dump_act);
+    ep.arrays["obs/particles"]       = envs::Array::f32({T1, static_cast<std::int64_t>(dimx0) * dimy0, 3}, dump_pos);
+    const std::string args = fmt::format(R"({{"resolution":"{}","seed":{},"dimx":{},"dimy":{},"spacing":{}}})", o.resolution, o.seed,
+                                         dimx0, dimy0, cfg.spacing);
+    envs::write_dataset(o.dump, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = R"({"tool":"loom env clothfold --dump"})"},
+                        {}, [&](envs::DatasetWriter& w) { w.add_demo(ep); });
+  }
+  if (video) video->finish();
+  spdlog::info("clothfold {}x{}, {} steps, final normalized performance {:.4f}", env.dimx(), env.dimy(), steps,
                batch.buffers().field<float>("normalized_performance")[0]);
 }
 
-}  // namespace
-
-RunFn add_cloth_env_command(CLI::App& root) {
-  auto  opts = std::make_shared<ClothOptions>();
-  auto* cmd  = root.add_subcommand("cloth", "Run one ClothFold episode and write per-step CSV");
+void add_cloth_options(CLI::App* cmd, const std::shared_ptr<ClothOptions>& opts) {
   cmd->add_option("--resolution", opts->resolution, "cpu or softgym")->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
   cmd->add_option("--seed", opts->seed, "Episode seed")->capture_default_str();
   cmd->add_option("--policy", opts->policy, "random, expert or still")->check(CLI::IsMember({"random", "expert", "still"}))->capture_default_str();
   cmd->add_option("--steps", opts->steps, "Env steps")->check(CLI::Range(1, 100000))->capture_default_str();
   cmd->add_option("--variations", opts->variations, "Cached variations file (default: generate from the seed)");
   cmd->add_option("--out", opts->out, "Per-step CSV")->required();
-  cmd->add_option("--dump", opts->dump, "CSV of every step's particle positions");
+  cmd->add_option("--dump", opts->dump, "Every step's particle positions: HDF5 (.h5, obs/particles [T+1, n, 3]) or CSV");
+  auto* actions = cmd->add_option("--actions", opts->actions, "CSV of 8 normalized actions per row (one row per step)");
+  actions->excludes(cmd->get_option("--steps"));
+  cmd->add_option("--video", opts->video, "H.264 MP4 of the episode (one frame per env step)");
+  cmd->add_option("--video-size", opts->video_size, "Video frame size (px)")->check(CLI::Range(16, 2048))->capture_default_str();
+}
+
+}  // namespace
+
+RunFn add_cloth_env_command(CLI::App& root) {
+  auto  opts = std::make_shared<ClothOptions>();
+  auto* cmd  = root.add_subcommand("cloth", "Run one ClothFold episode and write per-step CSV (= loom env clothfold)");
+  add_cloth_options(cmd, opts);
   return [opts] { run_cloth(*opts); };
+}
+
+RunFn add_env_clothfold_command(CLI::App& env) {
+  auto  opts = std::make_shared<ClothOptions>();
+  auto* cmd  = env.add_subcommand("clothfold", "One ClothFold episode; CSV columns step,normalized_performance,"
+                                              "performance,reward,failed,failure");
+  add_cloth_options(cmd, opts);
+  return [opts, cmd] {
+    if (cmd->parsed()) run_cloth(*opts);
+  };
 }
 
 }  // namespace loom::tools

@@ -30,5 +30,7 @@ RunFn add_eval_command(CLI::App& root);
 RunFn add_replay_command(CLI::App& root);
 RunFn add_dataset_command(CLI::App& root);
 RunFn add_cloth_env_command(CLI::App& root);  // `loom cloth` (ClothFold episodes)
+RunFn add_env_clothfold_command(CLI::App& env);  // `loom env clothfold`: under the env group
+RunFn add_demos_command(CLI::App& root);         // `loom demos --task clothfold`
 
 }  // namespace loom::tools

@@ -194,8 +194,10 @@ RunFn add_env_command(CLI::App& root) {
                   "Set the block angle before its position (origin lands exactly at bx,by); default is "
                   "the reference's legacy order");
   pusht->add_option("--out", o->out, "Output CSV (written atomically)")->required();
-  return [o, pusht] {
+  RunFn clothfold = add_env_clothfold_command(*env);  // tools/cloth_env_command.cpp
+  return [o, pusht, clothfold] {
     if (pusht->parsed()) run_env_pusht(*o);
+    clothfold();
   };
 }
 

@@ -29,6 +29,7 @@ std::map<const CLI::App*, RunFn> add_commands(CLI::App& root) {
   add(loom::tools::add_eval_command(root));
   add(loom::tools::add_profile_command(root));
   add(loom::tools::add_cloth_env_command(root));
+  add(loom::tools::add_demos_command(root));
   return runs;
 }
 

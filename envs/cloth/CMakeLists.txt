@@ -6,10 +6,11 @@ add_library(loom_cloth STATIC
   cloth_fold.cpp
   cloth_variations.cpp
   cloth_expert.cpp
+  cloth_render.cpp
 )
 target_link_libraries(loom_cloth
   PUBLIC loom_common Eigen3::Eigen
-  PRIVATE SUNDIALS::cvode SUNDIALS::nvecserial SUNDIALS::sunlinsolspgmr loom_warnings)
+  PRIVATE SUNDIALS::cvode SUNDIALS::arkode SUNDIALS::nvecserial SUNDIALS::sunlinsolspgmr loom_warnings)
 
 # Benchmark / stress program (not a test): see envs/cloth/README.md for the commands.
 add_executable(loom_cloth_bench cloth_bench.cpp)

@@ -1,7 +1,7 @@
 // ClothFold benchmark and stress program (not a test): env steps/s on one core, the share of
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
-//                    [--seed N] [--precond ldlt|jacobi]
+//                    [--seed N] [--precond ldlt|jacobi] [--method euler|bdf] [--substeps K] [--lsetup L]
 #include <chrono>
 #include <ctime>
 #include <limits>
@@ -23,7 +23,10 @@ int main(int argc, char** argv) {
   int         episodes = 2, steps = 100;
   std::uint64_t seed = 1;
   double rtol = -1, atolx = -1, atolv = -1;
-  int    maxord = -1;
+  int    maxord = -1, substeps = -1, lsetup = -1;
+  std::string method = "bdf";
+  double friction = -1, nlcoef = -1;
+  int newton = -1, linearized = -1;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
     if (k == "--resolution") resolution = v;
@@ -36,6 +39,13 @@ int main(int argc, char** argv) {
     else if (k == "--atolx") atolx = std::atof(v.c_str());
     else if (k == "--atolv") atolv = std::atof(v.c_str());
     else if (k == "--maxord") maxord = std::atoi(v.c_str());
+    else if (k == "--method") method = v;
+    else if (k == "--substeps") substeps = std::atoi(v.c_str());
+    else if (k == "--lsetup") lsetup = std::atoi(v.c_str());
+    else if (k == "--friction") friction = std::atof(v.c_str());
+    else if (k == "--newton") newton = std::atoi(v.c_str());
+    else if (k == "--linearized") linearized = std::atoi(v.c_str());
+    else if (k == "--nlcoef") nlcoef = std::atof(v.c_str());
     else {
       std::fprintf(stderr, "unknown flag %s\n", k.c_str());
       return 2;
@@ -48,6 +58,13 @@ int main(int argc, char** argv) {
     if (atolx > 0) cfg.integrator.atol_x = atolx;
     if (atolv > 0) cfg.integrator.atol_v = atolv;
     if (maxord > 0) cfg.integrator.max_order = maxord;
+    cfg.integrator.method = method == "bdf" ? Method::cvode_bdf : Method::arkode_euler;
+    if (substeps > 0) cfg.integrator.substeps = substeps;
+    if (lsetup > 0) cfg.integrator.lsetup_every = lsetup;
+    if (friction >= 0) cfg.physics.ground_friction = cfg.physics.self_friction = friction;
+    if (newton > 0) cfg.integrator.max_newton = newton;
+    if (linearized >= 0) cfg.integrator.linearized = linearized != 0;
+    if (nlcoef > 0) cfg.integrator.nl_coef = nlcoef;
     Batch<ClothFold> batch(cfg, 1);
     ClothFold&       env  = batch.env(0);
     const Slot       slot = batch.buffers().slot(0);
@@ -75,6 +92,7 @@ int main(int argc, char** argv) {
         if (policy == "extreme" && (rng() % 50) == 0) a[rng() % 8] = std::numeric_limits<float>::quiet_NaN();
         const StepOutcome out = env.step(a, slot);
         failed += out.failed ? 1 : 0;
+        if (out.failed) std::fprintf(stderr, "episode %d step %d failed: %s\n", e, t, env.last_failure().c_str());
         if (out.failed && policy == "expert") expert.reset(env);
         ++total_steps;
       }
@@ -93,8 +111,8 @@ int main(int argc, char** argv) {
                 (unsigned long long)env.failure_counts()[1], (unsigned long long)env.failure_counts()[2],
                 (unsigned long long)env.failure_counts()[3]);
     std::printf("last env's solver (since its last rebuild): CVODE steps %ld, Newton %ld, Krylov %ld, "
-                "prec setups %ld, reinits %ld, conv fails %ld, err fails %ld; CVode() %.2f s (rhs %.2f, psetup %.2f, psolve %.2f)\n",
-                st.steps, st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.cvode_seconds,
+                "prec setups %ld, reinits %ld, conv fails %ld, err fails %ld, retries %ld; solver %.2f s (rhs %.2f, psetup %.2f, psolve %.2f)\n",
+                st.steps, st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("mean final normalized performance %.4f\n", final_perf / episodes);
   } catch (const loom::Error& e) {

@@ -66,6 +66,8 @@ EnvSpec ClothFold::spec(const Config& cfg) {
     s.fields.push_back({.name = "particles", .shape = {cfg.max_particles(), 3}});
     s.fields.push_back({.name = "cloth_dims", .shape = {2}});
   }
+  if (cfg.image_size > 0)
+    s.fields.push_back({.name = "image", .shape = {cfg.image_size, cfg.image_size, 3}, .dtype = Dtype::u8});
   return s;
 }
 
@@ -80,6 +82,12 @@ ClothFold::ClothFold(const Config& cfg) : cfg_(cfg) {
            cfg.variations->resolution, cfg.variations->spacing, cfg.resolution, cfg.spacing);
     const int v = static_cast<int>(cfg.variations->items.size()), tr = cfg.variations->train_count();
     LOOM_CHECK(cfg.eval ? v > tr : tr > 0, "variation set of {} has no {} ids", v, cfg.eval ? "eval" : "train");
+  }
+  LOOM_CHECK(cfg.image_size >= 0 && cfg.image_size <= 1024, "ClothFold image_size must be in [0, 1024], got {}",
+             cfg.image_size);
+  if (cfg.image_size > 0) {
+    renderer_    = std::make_unique<ClothRenderer>(cfg.render);
+    image_field_ = spec(cfg).field_index("image");
   }
   build_sim(2, 2);
 }
@@ -305,6 +313,13 @@ void ClothFold::handle_failure(Failure why, const Slot& out) {
   write_fields(out, why);
 }
 
+void ClothFold::render(int size, std::span<std::uint8_t> rgb) const {
+  if (!renderer_) renderer_ = std::make_unique<ClothRenderer>(cfg_.render);
+  const Eigen::VectorXd x = positions();
+  renderer_->render(model_->dimx(), model_->dimy(), {x.data(), static_cast<std::size_t>(x.size())}, picker_,
+                    cfg_.physics.picker_radius, size, rgb);
+}
+
 void ClothFold::write_fields(const Slot& out, Failure failure) const {
   const Eigen::VectorXd x  = positions();
   const int             dx = model_->dimx(), dy = model_->dimy();
@@ -331,6 +346,10 @@ void ClothFold::write_fields(const Slot& out, Failure failure) const {
       p[0] = static_cast<float>(dx);
       p[1] = static_cast<float>(dy);
     }
+  }
+  if (image_field_ >= 0 && static_cast<std::size_t>(image_field_) < out.ptr.size()) {
+    if (std::uint8_t* img = out.u8(image_field_))
+      render(cfg_.image_size, {img, static_cast<std::size_t>(cfg_.image_size) * cfg_.image_size * 3});
   }
 }
 

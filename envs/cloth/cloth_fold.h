@@ -15,6 +15,7 @@
 #include "envs/batch_env.h"
 #include "envs/cloth/cloth_metric.h"
 #include "envs/cloth/cloth_model.h"
+#include "envs/cloth/cloth_render.h"
 #include "envs/cloth/cloth_sundials.h"
 
 namespace loom::envs::cloth {
@@ -49,6 +50,8 @@ struct ClothFoldConfig {
   double settle_speed  = 0.2;   // m/s
   // observations
   bool privileged = false;  // also write "particles" [max_particles, 3] and "cloth_dims" [2]
+  int  image_size = 0;      // px; > 0: also write "image" [size, size, 3] u8 (DMfD 32, SoftGym 128)
+  ClothRenderConfig render;  // camera and colours of the image (cloth_render.h)
   // Cached initial states; null: each reset generates its variation from the reset seed.
   std::shared_ptr<const VariationSet> variations;
   bool eval = false;  // draw from the evaluation ids (last 20%) instead of the training ids
@@ -69,7 +72,8 @@ class ClothFold {
 
   // Fields: key_point [18], performance [1], normalized_performance [1], reward [1],
   // failure [1] (Failure code of this step, 0 = none), variation [1] (id, -1 if generated),
-  // and with privileged: particles [max_particles, 3], cloth_dims [2] (dimx, dimy).
+  // with privileged: particles [max_particles, 3], cloth_dims [2] (dimx, dimy); with image_size:
+  // image [image_size, image_size, 3] u8 (last).
   static EnvSpec spec(const Config& cfg);
 
   explicit ClothFold(const Config& cfg);
@@ -93,6 +97,8 @@ class ClothFold {
   const std::string&                    last_failure() const { return last_failure_; }
   const IntegratorStats&                integrator_stats() { return integ_->stats(); }
   double                                performance() const;
+  // Renders the current cloth and pickers from the config's camera into rgb [size, size, 3].
+  void render(int size, std::span<std::uint8_t> rgb) const;
 
   // Starts an episode from an explicit initial state (positions [3n] of a dimx x dimy grid), as
   // reset() does after choosing a variation. Tests use it for hand-built cloths.
@@ -124,6 +130,8 @@ class ClothFold {
   std::uint64_t                    episode_seed_ = 0;
   std::vector<std::uint64_t>       failure_counts_ = std::vector<std::uint64_t>(kNumFailureKinds, 0);
   std::string                      last_failure_;
+  mutable std::unique_ptr<ClothRenderer> renderer_;  // rendering scratch (caches, z-buffer), not state
+  int                              image_field_ = -1;
 };
 
 }  // namespace loom::envs::cloth

@@ -44,6 +44,8 @@
 // with a smaller step) and never throws across the C boundary.
 #include "envs/cloth/cloth_sundials.h"
 
+#include <arkode/arkode_arkstep.h>
+#include <arkode/arkode_butcher.h>
 #include <cvode/cvode.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
@@ -78,6 +80,9 @@ struct ClothIntegrator::Impl {
   N_Vector         y    = nullptr;
   N_Vector         atol = nullptr;
   SUNLinearSolver  ls   = nullptr;
+  bool             ark  = false;     // Method::arkode_euler
+  ARKodeButcherTable euler = nullptr;  // 1 stage: c = A = b = 1 (backward Euler)
+  N_Vector         y_frame = nullptr;  // arkode_euler: state at the start of advance(), for a retry
 
   // preconditioner data
   JacobianPieces                          jp;
@@ -249,21 +254,49 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
   atol.head(3 * n).setConstant(cfg.atol_x);
   atol.tail(3 * n).setConstant(cfg.atol_v);
 
-  im.mem = CVodeCreate(CV_BDF, im.ctx);
-  LOOM_CHECK(im.mem, "CVodeCreate failed");
-  check_flag(CVodeInit(im.mem, Callbacks::rhs, 0.0, im.y), "CVodeInit");
-  check_flag(CVodeSetUserData(im.mem, this), "CVodeSetUserData");
-  check_flag(CVodeSetErrHandlerFn(im.mem, Callbacks::error_handler, this), "CVodeSetErrHandlerFn");
-  check_flag(CVodeSVtolerances(im.mem, cfg.rtol, im.atol), "CVodeSVtolerances");
-  check_flag(CVodeSetMaxOrd(im.mem, cfg.max_order), "CVodeSetMaxOrd");
-  check_flag(CVodeSetMaxNumSteps(im.mem, cfg.max_steps), "CVodeSetMaxNumSteps");
-  im.ls = SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx);
-  LOOM_CHECK(im.ls, "SUNLinSol_SPGMR failed");
-  check_flag(CVodeSetLinearSolver(im.mem, im.ls, nullptr), "CVodeSetLinearSolver");
-  check_flag(CVodeSetPreconditioner(im.mem, Callbacks::psetup, Callbacks::psolve), "CVodeSetPreconditioner");
-  check_flag(CVodeSetLSetupFrequency(im.mem, cfg.lsetup_every), "CVodeSetLSetupFrequency");
-  check_flag(CVodeSetDeltaGammaMaxLSetup(im.mem, cfg.dgamma_max), "CVodeSetDeltaGammaMaxLSetup");
-  check_flag(SUNLinSol_SPGMRSetGSType(im.ls, SUN_CLASSICAL_GS), "SUNLinSol_SPGMRSetGSType");
+  im.ark = cfg.method == Method::arkode_euler;
+  if (im.ark) {
+    LOOM_CHECK(cfg.substeps >= 1 && cfg.retry_factor >= 1 && cfg.max_newton >= 1,
+               "invalid ARKODE settings (substeps {}, retry_factor {}, max_newton {})", cfg.substeps,
+               cfg.retry_factor, cfg.max_newton);
+    im.mem = ARKStepCreate(nullptr, Callbacks::rhs, 0.0, im.y, im.ctx);  // fully implicit
+    LOOM_CHECK(im.mem, "ARKStepCreate failed");
+    sunrealtype c = 1.0, a = 1.0, b = 1.0;
+    im.euler = ARKodeButcherTable_Create(1, 1, 0, &c, &a, &b, nullptr);
+    LOOM_CHECK(im.euler, "ARKodeButcherTable_Create failed");
+    check_flag(ARKStepSetTables(im.mem, 1, 0, im.euler, nullptr), "ARKStepSetTables");
+    check_flag(ARKStepSetUserData(im.mem, this), "ARKStepSetUserData");
+    check_flag(ARKStepSetErrHandlerFn(im.mem, Callbacks::error_handler, this), "ARKStepSetErrHandlerFn");
+    check_flag(ARKStepSVtolerances(im.mem, cfg.rtol, im.atol), "ARKStepSVtolerances");
+    check_flag(ARKStepSetMaxNumSteps(im.mem, cfg.max_steps), "ARKStepSetMaxNumSteps");
+    check_flag(ARKStepSetMaxNonlinIters(im.mem, cfg.max_newton), "ARKStepSetMaxNonlinIters");
+    check_flag(ARKStepSetNonlinConvCoef(im.mem, cfg.nl_coef), "ARKStepSetNonlinConvCoef");
+    if (cfg.linearized) check_flag(ARKStepSetLinear(im.mem, 1), "ARKStepSetLinear");
+    im.ls = SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx);
+    LOOM_CHECK(im.ls, "SUNLinSol_SPGMR failed");
+    check_flag(ARKStepSetLinearSolver(im.mem, im.ls, nullptr), "ARKStepSetLinearSolver");
+    check_flag(ARKStepSetPreconditioner(im.mem, Callbacks::psetup, Callbacks::psolve), "ARKStepSetPreconditioner");
+    check_flag(ARKStepSetLSetupFrequency(im.mem, static_cast<int>(cfg.lsetup_every)), "ARKStepSetLSetupFrequency");
+    check_flag(SUNLinSol_SPGMRSetGSType(im.ls, SUN_CLASSICAL_GS), "SUNLinSol_SPGMRSetGSType");
+    im.y_frame = N_VClone(im.y);
+    LOOM_CHECK(im.y_frame, "cannot allocate SUNDIALS vector of length {}", 6 * n);
+  } else {
+    im.mem = CVodeCreate(CV_BDF, im.ctx);
+    LOOM_CHECK(im.mem, "CVodeCreate failed");
+    check_flag(CVodeInit(im.mem, Callbacks::rhs, 0.0, im.y), "CVodeInit");
+    check_flag(CVodeSetUserData(im.mem, this), "CVodeSetUserData");
+    check_flag(CVodeSetErrHandlerFn(im.mem, Callbacks::error_handler, this), "CVodeSetErrHandlerFn");
+    check_flag(CVodeSVtolerances(im.mem, cfg.rtol, im.atol), "CVodeSVtolerances");
+    check_flag(CVodeSetMaxOrd(im.mem, cfg.max_order), "CVodeSetMaxOrd");
+    check_flag(CVodeSetMaxNumSteps(im.mem, cfg.max_steps), "CVodeSetMaxNumSteps");
+    im.ls = SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx);
+    LOOM_CHECK(im.ls, "SUNLinSol_SPGMR failed");
+    check_flag(CVodeSetLinearSolver(im.mem, im.ls, nullptr), "CVodeSetLinearSolver");
+    check_flag(CVodeSetPreconditioner(im.mem, Callbacks::psetup, Callbacks::psolve), "CVodeSetPreconditioner");
+    check_flag(CVodeSetLSetupFrequency(im.mem, cfg.lsetup_every), "CVodeSetLSetupFrequency");
+    check_flag(CVodeSetDeltaGammaMaxLSetup(im.mem, cfg.dgamma_max), "CVodeSetDeltaGammaMaxLSetup");
+    check_flag(SUNLinSol_SPGMRSetGSType(im.ls, SUN_CLASSICAL_GS), "SUNLinSol_SPGMRSetGSType");
+  }
 
   // Fixed sparsity of the reduced system: 3x3 diagonal blocks plus both off-diagonal blocks of
   // every spring. Value offsets are found once so assembly writes straight into the matrix.
@@ -306,7 +339,10 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
 
 ClothIntegrator::~ClothIntegrator() {
   auto& im = *impl_;
+  if (im.mem && im.ark) ARKStepFree(&im.mem);
   if (im.mem) CVodeFree(&im.mem);
+  if (im.euler) ARKodeButcherTable_Free(im.euler);
+  if (im.y_frame) N_VDestroy(im.y_frame);
   if (im.ls) SUNLinSolFree(im.ls);
   if (im.y) N_VDestroy(im.y);
   if (im.atol) N_VDestroy(im.atol);
@@ -323,6 +359,19 @@ void ClothIntegrator::accumulate_counters() {
     stats_.*field += v - since_init_.*field;
     since_init_.*field = v;
   };
+  if (im.ark) {
+    long fe = 0, fi = 0;
+    ARKStepGetNumRhsEvals(im.mem, &fe, &fi);
+    stats_.rhs_evals += fi - since_init_.rhs_evals;
+    since_init_.rhs_evals = fi;
+    add(ARKStepGetNumSteps, &IntegratorStats::steps);
+    add(ARKStepGetNumNonlinSolvIters, &IntegratorStats::newton_iters);
+    add(ARKStepGetNumLinIters, &IntegratorStats::krylov_iters);
+    add(ARKStepGetNumPrecEvals, &IntegratorStats::prec_setups);
+    add(ARKStepGetNumPrecSolves, &IntegratorStats::prec_solves);
+    add(ARKStepGetNumNonlinSolvConvFails, &IntegratorStats::conv_fails);
+    return;
+  }
   add(CVodeGetNumSteps, &IntegratorStats::steps);
   add(CVodeGetNumRhsEvals, &IntegratorStats::rhs_evals);
   add(CVodeGetNumNonlinSolvIters, &IntegratorStats::newton_iters);
@@ -334,6 +383,13 @@ void ClothIntegrator::accumulate_counters() {
 }
 
 void ClothIntegrator::restart(double t) {
+  if (impl_->ark) {  // ARKStepReset keeps the counters; a one-step method has no history to lose
+    check_flag(ARKStepReset(impl_->mem, t, impl_->y), "ARKStepReset");
+    last_error_.clear();
+    t_ = t;
+    ++stats_.reinits;
+    return;
+  }
   accumulate_counters();
   since_init_ = {};
   check_flag(CVodeReInit(impl_->mem, t, impl_->y), "CVodeReInit");
@@ -345,6 +401,34 @@ void ClothIntegrator::restart(double t) {
 bool ClothIntegrator::advance(double t_end) {
   auto&      im = *impl_;
   const auto t0 = std::chrono::steady_clock::now();
+  if (im.ark) {
+    // Fixed steps of (t_end - t) / substeps; if Newton fails to converge (a hard contact, a fast
+    // pick), the frame is redone from its start with retry_factor x the steps before giving up.
+    const double t_start = t_;
+    N_VScale(1.0, im.y, im.y_frame);
+    int flag = 0;
+    for (int attempt = 0; attempt < 2; ++attempt) {
+      const int steps = cfg_.substeps * (attempt == 0 ? 1 : cfg_.retry_factor);
+      if (attempt > 0) {
+        ++stats_.retries;
+        N_VScale(1.0, im.y_frame, im.y);
+        check_flag(ARKStepReset(im.mem, t_start, im.y), "ARKStepReset");
+        last_error_.clear();
+      }
+      check_flag(ARKStepSetFixedStep(im.mem, (t_end - t_start) / steps), "ARKStepSetFixedStep");
+      check_flag(ARKStepSetStopTime(im.mem, t_end), "ARKStepSetStopTime");
+      sunrealtype tret = t_start;
+      flag             = ARKStepEvolve(im.mem, t_end, im.y, &tret, ARK_NORMAL);
+      t_               = tret;
+      if (flag >= 0) break;
+    }
+    stats_.cvode_seconds += seconds_since(t0);
+    if (flag < 0) {
+      if (last_error_.empty()) last_error_ = fmt::format("ARKStepEvolve returned {}", flag);
+      return false;
+    }
+    return true;
+  }
   check_flag(CVodeSetStopTime(im.mem, t_end), "CVodeSetStopTime");
   sunrealtype tret = t_;
   const int   flag = CVode(im.mem, t_end, im.y, &tret, CV_NORMAL);

@@ -13,7 +13,20 @@ namespace loom::envs::cloth {
 
 enum class Preconditioner { block_jacobi, sparse_ldlt };
 
+// cvode_bdf: CVODE's adaptive BDF (order <= max_order) with local error control (the default).
+// arkode_euler: ARKODE's ARKStep with a one-stage DIRK (backward Euler) at a fixed step of
+// frame_dt / substeps, like FleX's fixed substeps. Measured and rejected for now: Newton fails to
+// converge on lifted/contacting cloth even at 0.6 ms steps, and linearized (one Newton iteration,
+// Baraff-Witkin) steps run away (envs/cloth/README.md, "Fixed-step ARKODE").
+enum class Method { cvode_bdf, arkode_euler };
+
 struct IntegratorConfig {
+  Method         method        = Method::cvode_bdf;
+  int            substeps      = 2;      // arkode_euler: fixed steps per advance() (per frame)
+  int            retry_factor  = 8;      // arkode_euler: a failed frame is redone with this many times more steps
+  int            max_newton    = 8;      // arkode_euler: Newton iterations per step before a failure
+  bool           linearized    = true;   // arkode_euler: one Newton iteration per step (Baraff-Witkin)
+  double         nl_coef       = 0.1;    // arkode_euler: Newton tolerance, x the WRMS unit of rtol/atol
   double         rtol          = 1e-3;   // relative tolerance of CVODE's local error test
   double         atol_x        = 1e-4;   // m, absolute tolerance on positions
   double         atol_v        = 1e-2;   // m/s, absolute tolerance on velocities
@@ -30,6 +43,7 @@ struct IntegratorConfig {
 struct IntegratorStats {
   long   steps = 0, rhs_evals = 0, newton_iters = 0, krylov_iters = 0;
   long   prec_setups = 0, prec_solves = 0, conv_fails = 0, err_fails = 0, reinits = 0;
+  long   retries = 0;       // arkode_euler: frames redone with retry_factor x the substeps
   double cvode_seconds = 0.0;   // wall time inside CVode() (includes the callbacks below)
   double rhs_seconds = 0.0, psetup_seconds = 0.0, psolve_seconds = 0.0;
 };
@@ -49,7 +63,7 @@ class ClothIntegrator {
   // teleported particle, a changed kinematic velocity, a new pick).
   void restart(double t);
 
-  // Integrates to t_end, never stepping past it. Returns true on success; on failure, the
+  // Integrates to t_end, never stepping past it (arkode_euler: in `substeps` equal steps). Returns true on success; on failure, the
   // CVODE message is in last_error().
   bool advance(double t_end);
 
