@@ -30,7 +30,9 @@ RunFn add_eval_command(CLI::App& root);
 RunFn add_study_command(CLI::App& root);
 RunFn add_replay_command(CLI::App& root);
 RunFn add_dataset_command(CLI::App& root);
-RunFn add_cloth_env_command(CLI::App& root);
-RunFn add_forward_command(CLI::App& root);  // `loom forward` (any zoo model)  // `loom cloth` (ClothFold episodes)
+RunFn add_cloth_env_command(CLI::App& root);     // `loom cloth` (ClothFold episodes)
+RunFn add_env_clothfold_command(CLI::App& env);  // `loom env clothfold`: under the env group
+RunFn add_demos_command(CLI::App& root);         // `loom demos --task clothfold`
+RunFn add_forward_command(CLI::App& root);       // `loom forward` (any zoo model)
 
 }  // namespace loom::tools
