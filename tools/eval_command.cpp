@@ -69,7 +69,7 @@ void run_eval(const EvalOptions& o) {
     j["inference_steps"] = policy.config().num_inference_steps;
     if (o.videos > 0) {
       j["videos"] = nlohmann::json::array();
-      for (int v = 0; v < o.videos; ++v) j["videos"].push_back("videos/test_" + std::to_string(cfg.test_seeds[static_cast<std::size_t>(v)]) + ".mp4");
+      for (int v = 0; v < o.videos; ++v) j["videos"].push_back(fmt::format("videos/test_{}.mp4", cfg.test_seeds[static_cast<std::size_t>(v)]));
     }
     write_file_atomically(std::filesystem::path(o.out) / "eval.json", j.dump(2) + "\n");
   }

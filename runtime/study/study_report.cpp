@@ -147,7 +147,7 @@ void run_gnuplot(const fs::path& script, const fs::path& log) {
   }
 }
 
-std::string quoted(const fs::path& p) { return "'" + p.string() + "'"; }
+std::string quoted(const fs::path& p) { return fmt::format("'{}'", p.string()); }
 
 }  // namespace
 
@@ -203,14 +203,14 @@ void write_study_report(const fs::path& out) {
                          "{} using 1:{} with linespoints lw 2 pt 7 lc {} title '{}'",
                          quoted(f), mean_col, std_col, mean_col, std_col, color, quoted(f), mean_col, color, regime);
     };
-    demo_plot_score += (demo_plot_score.empty() ? "" : ", \\\n  ") + band(2, 3);
-    demo_plot_success += (demo_plot_success.empty() ? "" : ", \\\n  ") + band(4, 5);
+    demo_plot_score += fmt::format("{}{}", demo_plot_score.empty() ? "" : ", \\\n  ", band(2, 3));
+    demo_plot_success += fmt::format("{}{}", demo_plot_success.empty() ? "" : ", \\\n  ", band(4, 5));
     ++color;
   }
   std::sort(all_demos.begin(), all_demos.end());
   all_demos.erase(std::unique(all_demos.begin(), all_demos.end()), all_demos.end());
   std::string xtics;
-  for (auto n : all_demos) xtics += (xtics.empty() ? "" : ", ") + fmt::format("'{}' {}", n, n);
+  for (auto n : all_demos) xtics += fmt::format("{}'{}' {}", xtics.empty() ? "" : ", ", n, n);
 
   // One gnuplot script; each PNG goes to a temporary path and is renamed into place afterwards.
   const std::vector<std::string> names{"score_vs_demos.png", "success_vs_demos.png", "score_vs_steps.png"};
@@ -256,7 +256,7 @@ void write_study_report(const fs::path& out) {
   for (const auto& [regime, by_demos] : r)
     for (const auto& [n, runs] : by_demos) {
       std::string seeds;
-      for (const auto& x : runs) seeds += (seeds.empty() ? "" : ",") + std::to_string(x.seed);
+      for (const auto& x : runs) seeds += fmt::format("{}{}", seeds.empty() ? "" : ",", x.seed);
       md << "| " << regime << " | " << n << " | " << seeds << " | "
          << pm(over_seeds(runs, [](const RunResult& x) { return x.test_score; })) << " | "
          << pm(over_seeds(runs, [](const RunResult& x) { return x.test_success; })) << " | "
