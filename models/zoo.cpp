@@ -4,6 +4,8 @@
 
 #include "common/error.h"
 #include "graph/scope.h"
+#include "models/transformer/transformer_for_diffusion.h"
+#include "models/vision/resnet18_gn.h"
 
 namespace loom::models {
 
@@ -39,7 +41,62 @@ ZooModel build_cond_unet1d(graph::Graph& g, const nlohmann::json& j, std::int64_
           {{"output", cond_unet1d(graph::Scope(g), sample, t, cond, cfg)}}};
 }
 
-// One entry per model. ResNet-18-GN and TransformerForDiffusion join here when they land.
+// DP's image encoder under "obs_nets.image" (vision_encoder.txt's keys); input image [B, 3, H, W] in [-1, 1].
+ZooModel build_resnet18_gn(graph::Graph& g, const nlohmann::json& j, std::int64_t batch) {
+  constexpr const char* what = "resnet18_gn";
+  reject_unknown(j, {"width", "image_h", "image_w", "pooling", "num_kp", "feature_dim", "relu_out"}, what);
+  ResNet18GnConfig c = resnet18_gn_pusht();
+  std::string      pooling = "spatial_softmax";
+  read(j, "width", c.width, what);
+  read(j, "image_h", c.image_h, what);
+  read(j, "image_w", c.image_w, what);
+  read(j, "pooling", pooling, what);
+  read(j, "num_kp", c.num_kp, what);
+  read(j, "feature_dim", c.feature_dim, what);
+  read(j, "relu_out", c.relu_out, what);
+  if (pooling != "spatial_softmax" && pooling != "global_avg")
+    fail("{} config: field 'pooling' must be \"spatial_softmax\" or \"global_avg\", got \"{}\"", what, pooling);
+  c.pooling = pooling == "global_avg" ? ImagePooling::global_avg : ImagePooling::spatial_softmax;
+  if (c.width < 16 || c.width % 16 != 0) fail("{} config: field 'width' must be a positive multiple of 16", what);
+  if (c.image_h < 32 || c.image_w < 32) fail("{} config: image_h and image_w must be >= 32", what);
+  const graph::Tensor image = g.input("image", {batch, 3, c.image_h, c.image_w});
+  return {{{"image", image}}, {{"output", resnet18_gn(graph::Scope(g, "obs_nets.image"), image, c)}}};
+}
+
+// DP's TransformerForDiffusion (transformer_lowdim.txt's keys); inference graph (no dropout).
+ZooModel build_transformer_for_diffusion(graph::Graph& g, const nlohmann::json& j, std::int64_t batch) {
+  constexpr const char* what = "transformer_for_diffusion";
+  reject_unknown(j, {"input_dim", "output_dim", "horizon", "n_obs_steps", "cond_dim", "n_layer", "n_head", "n_emb",
+                     "p_drop_emb", "p_drop_attn", "causal_attn", "n_cond_layers"},
+                 what);
+  TransformerForDiffusionConfig c = transformer_lowdim_pusht();
+  read(j, "input_dim", c.input_dim, what);
+  read(j, "output_dim", c.output_dim, what);
+  read(j, "horizon", c.horizon, what);
+  read(j, "n_obs_steps", c.n_obs_steps, what);
+  read(j, "cond_dim", c.cond_dim, what);
+  read(j, "n_layer", c.n_layer, what);
+  read(j, "n_head", c.n_head, what);
+  read(j, "n_emb", c.n_emb, what);
+  read(j, "p_drop_emb", c.p_drop_emb, what);
+  read(j, "p_drop_attn", c.p_drop_attn, what);
+  read(j, "causal_attn", c.causal_attn, what);
+  read(j, "n_cond_layers", c.n_cond_layers, what);
+  if (c.input_dim < 1 || c.output_dim < 1 || c.horizon < 1 || c.n_obs_steps < 1 || c.cond_dim < 0 || c.n_layer < 1 ||
+      c.n_head < 1 || c.n_emb % c.n_head != 0)
+    fail("{} config: dims must be positive and n_emb a multiple of n_head", what);
+  const graph::Tensor sample = g.input("sample", {batch, c.horizon, c.input_dim});
+  const graph::Tensor t      = g.input("timestep", {batch});
+  std::vector<std::pair<std::string, graph::Tensor>> inputs{{"sample", sample}, {"timestep", t}};
+  graph::Tensor cond;
+  if (c.cond_dim > 0) {
+    cond = g.input("cond", {batch, c.n_obs_steps, c.cond_dim});
+    inputs.emplace_back("cond", cond);
+  }
+  return {inputs, {{"output", transformer_for_diffusion(graph::Scope(g), sample, t, cond, c)}}};
+}
+
+// One entry per model.
 const std::vector<ZooEntry>& registry() {
   static const std::vector<ZooEntry> entries = {
       {"cond_unet1d",
@@ -47,6 +104,15 @@ const std::vector<ZooEntry>& registry() {
        "config keys input_dim, global_cond_dim, diffusion_step_embed_dim, down_dims, kernel_size, n_groups, "
        "cond_predict_scale, horizon",
        build_cond_unet1d},
+      {"resnet18_gn",
+       "DP's ResNet-18-GN image encoder (keys obs_nets.image.*); input image [B, 3, image_h, image_w] in [-1, 1]; "
+       "config keys width, image_h, image_w, pooling (spatial_softmax | global_avg), num_kp, feature_dim, relu_out",
+       build_resnet18_gn},
+      {"transformer_for_diffusion",
+       "TransformerForDiffusion; inputs sample [B, horizon, input_dim], timestep [B], cond [B, n_obs_steps, cond_dim]; "
+       "config keys input_dim, output_dim, horizon, n_obs_steps, cond_dim, n_layer, n_head, n_emb, p_drop_emb, "
+       "p_drop_attn, causal_attn, n_cond_layers",
+       build_transformer_for_diffusion},
   };
   return entries;
 }

@@ -68,3 +68,4 @@ loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_ru
 loom_add_test(tools_train_cli_test SOURCES tools/train_cli_test.cpp tools/eval_cli_test.cpp tools/study_cli_test.cpp
               tools/train_cli_util.cpp LIBS loom_envs loom_runtime nlohmann_json::nlohmann_json opencv_core
               opencv_imgproc opencv_videoio)
+loom_add_test(models_zoo_test SOURCES models/zoo_test.cpp LIBS loom_models)
