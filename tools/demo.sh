@@ -30,10 +30,10 @@ rm -rf "$out/policy"
 
 echo "== 4/5 evaluate: 50 test seeds (100000..) + 6 train seeds, 300 steps, DDIM 10 steps, all 56 envs batched"
 "$loom" eval --checkpoint "$out/policy/checkpoint.safetensors" --task pusht --sampler ddim --inference-steps 10 \
-  --quiet --out "$out/eval"
+  --videos 2 --quiet --out "$out/eval"
 
 echo "== 5/5 plot the training loss"
-sed -E 's/.*"loss":([0-9.eE+-]+).*"step":([0-9]+).*/\2 \1/' "$out/policy/metrics.jsonl" > "$out/policy/loss.dat"
+grep '"loss"' "$out/policy/metrics.jsonl" | sed -E 's/.*"loss":([0-9.eE+-]+).*"step":([0-9]+).*/\2 \1/' > "$out/policy/loss.dat"
 gnuplot -e "set terminal pngcairo size 800,500; set output '$out/loss.png'; set logscale y; \
   set xlabel 'optimizer step'; set ylabel 'noise-prediction MSE'; set title 'PushT state policy (cpu config)'; \
   plot '$out/policy/loss.dat' with lines title 'training loss'" 2>/dev/null \
@@ -46,5 +46,6 @@ echo "  pusht.h5            the imported dataset (h5py-readable; docs/dataset_fo
 echo "  demo0.mp4           demonstration 0 rendered with its action marker"
 echo "  policy/             config.json, metrics.jsonl, checkpoint.safetensors of the trained policy"
 echo "  eval/eval.json      per-episode scores of the evaluation printed above"
+echo "  eval/videos/        H.264 videos of the policy's first two test episodes (seeds 100000, 100001)"
 echo "  loss.png            the training-loss curve"
 echo "A short run like this one scores far below a full one; see docs/results.md for longer runs."
