@@ -116,7 +116,8 @@ TEST(ForwardCommand, BadInputsNameTheKeyAndShape) {
     a[2]     = "resnet99";
     const auto r = run_loom(a);
     EXPECT_EQ(r.exit_code, 1);
-    EXPECT_NE(r.err.find("unknown model 'resnet99' (the zoo has: cond_unet1d)"), std::string::npos) << r.err;
+    EXPECT_NE(r.err.find("unknown model 'resnet99' (the zoo has: cond_unet1d, resnet18_gn, transformer_for_diffusion)"),
+              std::string::npos) << r.err;
   }
 }
 
