@@ -15,16 +15,12 @@ namespace loom::test {
 
 namespace fs = std::filesystem;
 
-namespace {
-
 std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
+  std::ifstream     in(p, std::ios::binary);
   std::stringstream ss;
   ss << in.rdbuf();
   return ss.str();
 }
-
-}  // namespace
 
 fs::path scratch_dir() {
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();

@@ -17,6 +17,9 @@ struct CommandResult {
 // ("NAME=value") are added to the environment.
 CommandResult run_loom(const std::vector<std::string>& args, const std::vector<std::string>& env = {});
 
+// The whole file as bytes (empty if it cannot be read).
+std::string slurp(const std::filesystem::path& p);
+
 // A fresh, empty directory for one test under the build tree, named after the running test.
 std::filesystem::path scratch_dir();
 

@@ -76,12 +76,7 @@ TrainConfig tiny_train() {
   return c;
 }
 
-std::string slurp(const fs::path& p) {
-  std::ifstream     in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
+using test::slurp;
 
 TEST(PolicyTraining, ResumeAfterAKillIsBitIdentical) {
   const auto dir  = test::scratch_dir();

@@ -211,12 +211,7 @@ TrainConfig tiny_train(int threads) {
   return c;
 }
 
-std::string slurp(const fs::path& p) {
-  std::ifstream     in(p, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
+using test::slurp;
 
 TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
   const TrainingData data = two_demos_with_images();

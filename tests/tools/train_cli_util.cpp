@@ -41,11 +41,4 @@ std::vector<nlohmann::json> read_metrics(const std::filesystem::path& run) {
   return lines;
 }
 
-std::string slurp(const std::filesystem::path& path) {
-  std::ifstream     in(path, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
 }  // namespace loom::test

@@ -20,7 +20,5 @@ std::filesystem::path write_tiny_config(const std::filesystem::path& dir, int st
 // The lines of run/metrics.jsonl, parsed.
 std::vector<nlohmann::json> read_metrics(const std::filesystem::path& run);
 
-// The contents of a file.
-std::string slurp(const std::filesystem::path& path);
 
 }  // namespace loom::test
