@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "ops/binary.h"
+#include "ops/gemm.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
 #include "ops/shape_ops.h"
@@ -124,7 +125,7 @@ void conv2d_ref(const KernelCtx& c) {
 void conv2d_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
-  const CMapR        W(in(c, 1), g.co, cik);
+  const float*       W  = in(c, 1);  // [Co, cik]
   c.par.for_range((g.b + nb - 1) / nb, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [cik, nb*hw]
     float* y   = nb > 1 ? col + cik * nb * hw : nullptr;  // [Co, nb*hw]
@@ -132,16 +133,13 @@ void conv2d_fast(const KernelCtx& c) {
       const std::int64_t b0 = chunk * nb, n_img = std::min(nb, g.b - b0), n = n_img * hw;
       const float*       x0 = in(c, 0) + b0 * img;
       if (nb == 1) {
-        MapR yb(c.out + b0 * g.co * hw, g.co, hw);
-        if (pointwise(g)) yb.noalias() = W * CMapR(x0, cik, hw);
-        else {
-          im2col(col, hw, x0, g);
-          yb.noalias() = W * CMapR(col, cik, hw);
-        }
+        const float* rhs = x0;
+        if (!pointwise(g)) im2col(col, hw, x0, g), rhs = col;
+        sgemm(false, false, g.co, hw, cik, 1.0f, W, cik, rhs, hw, 0.0f, c.out + b0 * g.co * hw, hw);
         continue;
       }
       for (std::int64_t j = 0; j < n_img; ++j) im2col(col + j * hw, n, x0 + j * img, g);
-      MapR(y, g.co, n).noalias() = W * CMapR(col, cik, n);
+      sgemm(false, false, g.co, n, cik, 1.0f, W, cik, col, n, 0.0f, y, n);
       for (std::int64_t j = 0; j < n_img; ++j)
         for (std::int64_t co = 0; co < g.co; ++co)
           std::copy(y + co * n + j * hw, y + co * n + (j + 1) * hw, c.out + ((b0 + j) * g.co + co) * hw);
@@ -189,7 +187,7 @@ void conv2d_dx_ref(const KernelCtx& c) {
 void conv2d_dx_fast(const KernelCtx& c) {
   const Geo          g  = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
-  const CMapR        W(in(c, 1), g.co, cik);
+  const float*       W  = in(c, 1);  // [Co, cik]
   c.par.for_range((g.b + nb - 1) / nb, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [cik, nb*hw]
     float* dyg = nb > 1 ? col + cik * nb * hw : nullptr;  // [Co, nb*hw]
@@ -197,7 +195,7 @@ void conv2d_dx_fast(const KernelCtx& c) {
       const std::int64_t b0 = chunk * nb, n_img = std::min(nb, g.b - b0), n = n_img * hw;
       const float*       dy0 = in(c, 0) + b0 * g.co * hw;
       if (nb == 1 && pointwise(g)) {
-        MapR(c.out + b0 * img, cik, hw).noalias() = W.transpose() * CMapR(dy0, g.co, hw);
+        sgemm(true, false, cik, hw, g.co, 1.0f, W, cik, dy0, hw, 0.0f, c.out + b0 * img, hw);
         continue;
       }
       const float* src = dy0;
@@ -207,7 +205,7 @@ void conv2d_dx_fast(const KernelCtx& c) {
             std::copy(dy0 + (j * g.co + co) * hw, dy0 + (j * g.co + co + 1) * hw, dyg + co * n + j * hw);
         src = dyg;
       }
-      MapR(col, cik, n).noalias() = W.transpose() * CMapR(src, g.co, n);
+      sgemm(true, false, cik, n, g.co, 1.0f, W, cik, src, n, 0.0f, col, n);
       for (std::int64_t j = 0; j < n_img; ++j) {
         float* dxb = c.out + (b0 + j) * img;
         std::fill(dxb, dxb + img, 0.0f);
@@ -258,28 +256,28 @@ std::int64_t dw_block(const Geo& g) { return std::min(kDwBlock, g.cik()); }
 // batch is taken in steps of about kDwInnerCols columns, accumulated in a fixed order
 std::int64_t dw_step_images(const Geo& g) { return std::clamp<std::int64_t>(kDwInnerCols / g.hw(), 1, g.b); }
 
-// (1) dy [B, Co, Ho*Wo] regathered into dyg [Co, B*Ho*Wo] (shared scratch, one image per item);
+// (1) dy [B, Co, Ho*Wo] transposed into dyt [B*Ho*Wo, Co] (shared scratch, one image per item);
 // (2) each item owns a block of (ci, kh, kw) columns of dw and walks the batch in steps of
 // dw_step_images: the block's im2col rows for the step's images, cols [w, nb*Ho*Wo], then
-// dw[:, block] (+)= dyg[:, step] cols^T -- one writer per element, steps summed in order
+// dwt [w, Co] (+)= cols dyt[step] -- a plain NN product (libxsmm's fast case), one writer per
+// element, steps summed in order -- and finally dw[:, block] = dwt^T
 void conv2d_dw_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv2dAttrs>());
-  const std::int64_t hw = g.hw(), cik = g.cik(), n = g.b * hw, blk_w = dw_block(g), step = dw_step_images(g);
-  float*             dyg = c.shared;
+  const std::int64_t hw = g.hw(), cik = g.cik(), blk_w = dw_block(g), step = dw_step_images(g);
+  float*             dyt = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t b = lo; b < hi; ++b)
-      for (std::int64_t co = 0; co < g.co; ++co) {
-        const float* src = in(c, 0) + (b * g.co + co) * hw;
-        std::copy(src, src + hw, dyg + co * n + b * hw);
-      }
+    for (std::int64_t b = lo; b < hi; ++b) {
+      const float* src = in(c, 0) + b * g.co * hw;
+      float*       dst = dyt + b * hw * g.co;
+      for (std::int64_t co = 0; co < g.co; ++co)
+        for (std::int64_t p = 0; p < hw; ++p) dst[p * g.co + co] = src[co * hw + p];
+    }
   });
-  using Strided  = Eigen::Map<MatR, 0, Eigen::OuterStride<>>;
-  using CStrided = Eigen::Map<const MatR, 0, Eigen::OuterStride<>>;
   c.par.for_range((cik + blk_w - 1) / blk_w, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [w, step*hw]
+    float* dwt = col + blk_w * step * hw;                 // [w, Co]
     for (std::int64_t blk = lo; blk < hi; ++blk) {
       const std::int64_t r0 = blk * blk_w, w = std::min(blk_w, cik - r0);
-      Strided            dw(c.out + r0, g.co, w, Eigen::OuterStride<>(cik));
       for (std::int64_t b0 = 0; b0 < g.b; b0 += step) {
         const std::int64_t nb = std::min(step, g.b - b0), kn = nb * hw;
         for (std::int64_t r = 0; r < w; ++r) {
@@ -287,20 +285,20 @@ void conv2d_dw_fast(const KernelCtx& c) {
           for (std::int64_t b = 0; b < nb; ++b)
             im2col_row(col + r * kn + b * hw, in(c, 1) + ((b0 + b) * g.ci + ci) * g.h * g.w, g, i, j);
         }
-        const CStrided dys(dyg + b0 * hw, g.co, kn, Eigen::OuterStride<>(n));
-        if (b0 == 0) dw.noalias() = dys * CMapR(col, w, kn).transpose();
-        else dw.noalias() += dys * CMapR(col, w, kn).transpose();
+        sgemm(false, false, w, g.co, kn, 1.0f, col, kn, dyt + b0 * hw * g.co, g.co, b0 == 0 ? 0.0f : 1.0f, dwt, g.co);
       }
+      for (std::int64_t co = 0; co < g.co; ++co)
+        for (std::int64_t r = 0; r < w; ++r) c.out[co * cik + r0 + r] = dwt[r * g.co + co];
     }
   });
 }
 
 std::int64_t conv2d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv2dAttrs>());
-  return dw_block(g) * dw_step_images(g) * g.hw();
+  return dw_block(g) * (dw_step_images(g) * g.hw() + g.co);
 }
 std::int64_t conv2d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
-  return gr.node(n.inputs[0]).shape.numel();  // dyg [Co, B*Ho*Wo]
+  return gr.node(n.inputs[0]).shape.numel();  // dyt [B*Ho*Wo, Co]
 }
 
 // dw = sum dy (x) x  =>  d(dy) = conv2d(x, ddw),  d(x) = conv2d_dx(dy, ddw)

@@ -1,5 +1,5 @@
 // One SGEMM entry point for every fast kernel that multiplies matrices (matmul, conv1d and its
-// gradients, and conv2d when it lands): row-major operands, optional transposes, alpha/beta and
+// gradients, conv2d and its gradients): row-major operands, optional transposes, alpha/beta and
 // leading dimensions, like cblas_sgemm(CblasRowMajor, ...).
 //
 //   C [m, n] = alpha * op(A) [m, k] * op(B) [k, n] + beta * C
