@@ -1,10 +1,10 @@
-// `loom profile model --model unet-small|unet-paper|unet-image-small --batch B --threads T`:
+// `loom profile model --model unet-small|unet-paper|unet-image-small|image-small|image-paper --batch B`:
 // where a model's CPU time goes and how fast it runs, as Markdown tables on stdout.
 //
 // - training step (forward, MSE on the noise, backward, AdamW; inputs already in memory, as the
 //   PyTorch peer times it): ms/step median over --steps, samples/s, achieved GFLOP/s;
 // - per op: time per step and share (the executor's profiler, op_table.h names), FLOPs per step
-//   counted from shapes (2 x MACs of matmul and the conv1d family; like the peer, norms and
+//   counted from shapes (2 x MACs of matmul and the conv1d / conv2d families; like the peer, norms and
 //   elementwise ops are not counted) and GFLOP/s;
 // - SGEMM peak of this machine as loom calls it (the matmul op, 1024^3, on T threads, best run),
 //   and the training step's GFLOP/s as a share of it;
@@ -15,7 +15,11 @@
 // Models (the peer's configurations, ../shared/peers/torch/dp_bench.py): step embedding 128,
 // kernel 5, GroupNorm 8, FiLM scale+bias, horizon 16, action dim 2; unet-small 64/128/256 and
 // unet-paper 256/512/1024 with the 10-d state condition; unet-image-small the small U-Net with the
-// image model's 1028-d condition (the encoder itself is not part of this profile).
+// image model's 1028-d condition (the encoder itself is not part of this profile); image-small /
+// image-paper the whole image model as the peer trains it: ResNet-18-GN (width 64, global average
+// pooling to 512, no Linear) on the 2 observation steps' 3x84x84 crops, each step's features with
+// the 2-d agent position -> the 1028-d condition of the small / paper U-Net. Sampling runs the
+// encoder once per call, then the denoising loop, as the peer does.
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
 
@@ -31,6 +35,7 @@
 #include "graph/program.h"
 #include "graph/rng.h"
 #include "models/diffusion/noise_scheduler.h"
+#include "models/vision/resnet18_gn.h"
 #include "models/zoo.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -51,13 +56,52 @@ struct ProfileModelOptions {
   std::vector<int> down_dims;  // overrides the model's (tests use tiny ones)
 };
 
+constexpr int kObsSteps = 2;  // the peer's observation steps (images per sample)
+
+bool has_encoder(const ProfileModelOptions& o) { return o.model == "image-small" || o.model == "image-paper"; }
+
 models::CondUnet1dConfig model_config(const ProfileModelOptions& o) {
   models::CondUnet1dConfig c;
   c.step_embed_dim  = 128;
-  c.global_cond_dim = o.model == "unet-image-small" ? 2 * (512 + 2) : 2 * 5;
-  c.down_dims       = o.model == "unet-paper" ? std::vector<int>{256, 512, 1024} : std::vector<int>{64, 128, 256};
+  c.global_cond_dim = o.model == "unet-image-small" || has_encoder(o) ? kObsSteps * (512 + 2) : kObsSteps * 5;
+  c.down_dims       = o.model == "unet-paper" || o.model == "image-paper" ? std::vector<int>{256, 512, 1024}
+                                                                          : std::vector<int>{64, 128, 256};
   if (!o.down_dims.empty()) c.down_dims = o.down_dims;
   return c;
+}
+
+// The profiled model in one graph: the U-Net's noisy sample x, timestep t and output eps, and the
+// inputs filled with U(-1, 1) (the condition, or the images and agent positions of the encoder).
+struct ModelGraph {
+  graph::Tensor              x, t, eps;
+  std::vector<graph::Tensor> uniform_inputs;
+};
+
+// images [B*To, 3, 84, 84] -> ResNet-18-GN -> [B, To, 512] ++ agent_pos [B, To, 2] -> cond [B, To*514]
+graph::Tensor image_condition(graph::Graph& g, std::int64_t batch, std::vector<graph::Tensor>& inputs) {
+  const models::ResNet18GnConfig enc = models::resnet18_gn_peer();
+  const graph::Tensor images = g.input("images", {batch * kObsSteps, 3, enc.image_h, enc.image_w});
+  const graph::Tensor agent  = g.input("agent_pos", {batch, kObsSteps, 2});
+  inputs.push_back(images);
+  inputs.push_back(agent);
+  const graph::Tensor feat = models::resnet18_gn(graph::Scope(g, "obs_encoder"), images, enc);  // [B*To, 512]
+  const std::int64_t  f    = models::resnet18_gn_out_dim(enc);
+  const graph::Tensor per_step = ops::concat({ops::reshape(feat, {batch, kObsSteps, f}), agent}, 2);
+  return ops::reshape(per_step, {batch, kObsSteps * (f + 2)});
+}
+
+// with_encoder: images -> cond inside the graph (training); otherwise cond is an input (the
+// sampling loop, which runs the encoder once per call in its own program)
+ModelGraph build_model(graph::Graph& g, const ProfileModelOptions& o, const models::CondUnet1dConfig& cfg,
+                       std::int64_t batch, bool with_encoder) {
+  ModelGraph mg;
+  mg.x = g.input("sample", {batch, 16, cfg.input_dim});  // horizon 16
+  mg.t = g.input("timestep", {batch});
+  graph::Tensor cond;
+  if (with_encoder && has_encoder(o)) cond = image_condition(g, batch, mg.uniform_inputs);
+  else mg.uniform_inputs.push_back(cond = g.input("global_cond", {batch, cfg.global_cond_dim}));
+  mg.eps = models::cond_unet1d(graph::Scope(g), mg.x, mg.t, cond, cfg);
+  return mg;
 }
 
 using Clock = std::chrono::steady_clock;
@@ -80,6 +124,9 @@ double node_flops(const graph::Graph& g, int id) {
   if (op == "conv1d") return 2.0 * static_cast<double>(n.shape.numel()) * in(1)[1] * in(1)[2];      // [B,Co,To] x Ci*K
   if (op == "conv1d_dx") return 2.0 * static_cast<double>(in(0).numel()) * in(1)[1] * in(1)[2];     // dy [B,Co,To] x Ci*K
   if (op == "conv1d_dw") return 2.0 * static_cast<double>(in(0).numel()) * n.shape[1] * n.shape[2];  // dy x Ci*K
+  if (op == "conv2d") return 2.0 * static_cast<double>(n.shape.numel()) * in(1)[1] * in(1)[2] * in(1)[3];  // y x Ci*KH*KW
+  if (op == "conv2d_dx") return 2.0 * static_cast<double>(in(0).numel()) * in(1)[1] * in(1)[2] * in(1)[3];
+  if (op == "conv2d_dw") return 2.0 * static_cast<double>(in(0).numel()) * n.shape[1] * n.shape[2] * n.shape[3];
   return 0.0;
 }
 
@@ -109,10 +156,10 @@ double peak_rss_mib() {
 
 void profile_training(const ProfileModelOptions& o, const models::CondUnet1dConfig& cfg, const graph::Parallel& par,
                       double peak) {
-  graph::Graph           g;
-  const models::ZooModel m     = models::zoo_find("cond_unet1d").build(g, models::to_json(cfg), o.batch);
-  const graph::Tensor    noise = g.input("noise", m.outputs[0].second.shape());
-  const graph::Tensor    loss  = ops::mse_loss(m.outputs[0].second, noise);
+  graph::Graph        g;
+  const ModelGraph    m     = build_model(g, o, cfg, o.batch, /*with_encoder=*/true);
+  const graph::Tensor noise = g.input("noise", m.eps.shape());
+  const graph::Tensor loss  = ops::mse_loss(m.eps, noise);
   const auto             grads = ops::gradients(loss, g.params());
   std::vector<graph::Tensor> outs{loss};
   outs.insert(outs.end(), grads.begin(), grads.end());
@@ -120,10 +167,11 @@ void profile_training(const ProfileModelOptions& o, const models::CondUnet1dConf
   ps.init_from(g, 1);
   graph::Program p(g, outs, ps, {.workers = par.workers()});
   graph::Rng     rng(2);
-  for (float& v : p.input(m.inputs[0].second)) v = rng.normal();
+  for (float& v : p.input(m.x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
-  for (float& v : p.input(m.inputs[2].second)) v = rng.uniform(-1, 1);
-  for (float& v : p.input(m.inputs[1].second)) v = static_cast<float>(rng.below(100));
+  for (const graph::Tensor& in : m.uniform_inputs)
+    for (float& v : p.input(in)) v = rng.uniform(-1, 1);
+  for (float& v : p.input(m.t)) v = static_cast<float>(rng.below(100));
   graph::AdamW                        opt(ps, {});
   std::vector<std::span<const float>> gs;
   for (const auto& gt : grads) gs.push_back(p.value(gt));
@@ -183,19 +231,41 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
   std::printf("## Sampling latency: %s, %d threads\n\n| sampler | steps | batch | ms/call | ms/sample |\n"
               "|---|---:|---:|---:|---:|\n", o.model.c_str(), par.workers());
   for (int b : o.sample_batches) {
-    graph::Graph           g;
-    const models::ZooModel m = models::zoo_find("cond_unet1d").build(g, models::to_json(cfg), b);
-    graph::ParamStore      ps;
+    graph::Graph        g;
+    const ModelGraph    m = build_model(g, o, cfg, b, /*with_encoder=*/false);
+    graph::ParamStore   ps;
     ps.init_from(g, 1);
-    const graph::Tensor x = m.inputs[0].second, t = m.inputs[1].second, cond = m.inputs[2].second, eps = m.outputs[0].second;
+    const graph::Tensor x = m.x, t = m.t, cond = m.uniform_inputs[0], eps = m.eps;
     graph::Program      p(g, {eps}, ps, {.workers = par.workers()});
     graph::Rng          rng(4);
-    for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
+    // the image models' encoder: its own program, run once per call (images -> cond)
+    std::unique_ptr<graph::Graph>   eg;
+    std::unique_ptr<graph::ParamStore> eps_store;
+    std::unique_ptr<graph::Program> enc;
+    graph::Tensor                   enc_cond;
+    std::vector<graph::Tensor>      enc_inputs;
+    if (has_encoder(o)) {
+      eg        = std::make_unique<graph::Graph>();
+      enc_cond  = image_condition(*eg, b, enc_inputs);
+      eps_store = std::make_unique<graph::ParamStore>();
+      eps_store->init_from(*eg, 1);
+      enc = std::make_unique<graph::Program>(*eg, std::vector<graph::Tensor>{enc_cond}, *eps_store,
+                                             graph::CompileOptions{.workers = par.workers()});
+      for (const graph::Tensor& in : enc_inputs)
+        for (float& v : enc->input(in)) v = rng.uniform(-1, 1);
+    } else {
+      for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
+    }
     const std::size_t  n = static_cast<std::size_t>(x.numel());
     std::vector<float> cur(n), next(n), noise(n);
     for (const auto& [name, steps] : {std::pair<std::string, int>{"DDPM", o.ddpm_steps}, {"DDIM", o.ddim_steps}}) {
       const std::vector<int> ts = sched.inference_timesteps(steps);
       auto                   once = [&] {
+        if (enc) {
+          enc->run(par);
+          const auto c = enc->value(enc_cond);
+          std::copy(c.begin(), c.end(), p.input(cond).begin());
+        }
         for (float& v : cur) v = rng.normal();
         for (int ti : ts) {
           std::copy(cur.begin(), cur.end(), p.input(x).begin());
@@ -236,7 +306,7 @@ std::pair<CLI::App*, RunFn> add_profile_model(CLI::App& profile) {
   CLI::App* sub = profile.add_subcommand("model", "Model throughput: training step, per-op profile, sampling latency");
   auto      o   = std::make_shared<ProfileModelOptions>();
   sub->add_option("--model", o->model, "Model (the PyTorch peer's configurations)")
-      ->check(CLI::IsMember({"unet-small", "unet-paper", "unet-image-small"}))
+      ->check(CLI::IsMember({"unet-small", "unet-paper", "unet-image-small", "image-small", "image-paper"}))
       ->capture_default_str();
   sub->add_option("--batch", o->batch, "Training batch size")->check(CLI::Range(1, 100000))->capture_default_str();
   sub->add_option("--steps", o->steps, "Timed training steps (after 2 warm-ups)")->check(CLI::Range(1, 100000))->capture_default_str();

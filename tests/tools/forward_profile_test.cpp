@@ -181,5 +181,32 @@ TEST(ProfileModelCommand, TinyUnetTablesParse) {
   }
 }
 
+// The whole image model as the PyTorch peer trains it: its encoder's forward convolutions must
+// cost what the peer's hooks count (../shared/peers/torch/results.md, "Models": 1.184 GFLOP per
+// sample for the 2 images), and its parameters are the peer's ResNet (11,176,512) plus the U-Net.
+TEST(ProfileModelCommand, ImageModelCountsThePeersEncoderFlops) {
+  const auto r = run_loom({"profile", "model", "--model", "image-small", "--down-dims", "8,16,32", "--batch", "1",
+                           "--steps", "1", "--sample-batches", "1", "--ddpm-steps", "2", "--ddim-steps", "1",
+                           "--threads", "2"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto train = row_after(r.out, "| model | params |");
+  ASSERT_GE(train.size(), 10u) << r.out;
+  const auto tiny = run_loom({"profile", "model", "--model", "unet-image-small", "--down-dims", "8,16,32", "--batch",
+                              "1", "--steps", "1", "--sample-batches", "1", "--ddpm-steps", "1", "--ddim-steps", "1"});
+  ASSERT_EQ(tiny.exit_code, 0) << tiny.err;
+  const auto unet = row_after(tiny.out, "| model | params |");
+  EXPECT_EQ(std::stoll(train[1]) - std::stoll(unet[1]), 11176512);
+  const std::size_t at = r.out.find("| conv2d |");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  std::stringstream        ss(r.out.substr(at, r.out.find('\n', at) - at));
+  std::vector<std::string> c;
+  std::string              cell;
+  std::getline(ss, cell, '|');
+  while (std::getline(ss, cell, '|')) c.push_back(cell);
+  ASSERT_GE(c.size(), 4u);
+  EXPECT_NEAR(std::stod(c[3]), 1.184, 0.002);  // GFLOP/step at batch 1
+  EXPECT_GE(row_after(r.out, "| sampler | steps |", 1).size(), 5u);
+}
+
 }  // namespace
 }  // namespace loom
