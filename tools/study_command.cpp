@@ -83,6 +83,8 @@ RunFn add_study_command(CLI::App& root) {
   cmd->add_option("--config", c.config, "Preset (cpu, paper) or a JSON file with 'policy' and 'train'")->capture_default_str();
   cmd->add_option("--steps", c.steps, "Optimizer steps per run (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--batch", c.batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
+  cmd->add_option("--warmup-steps", c.warmup_steps, "LR warm-up steps (overrides the config; scale it with --steps)")
+      ->check(CLI::Range(int64_t{0}, int64_t{100000000}));
   cmd->add_option("--eval-every", c.eval.every, "Periodic evaluation every N steps (0 = only the final one)")->check(CLI::Range(int64_t{0}, int64_t{100000000}));
   cmd->add_option("--eval-episodes", c.eval.test_episodes, "Test episodes per evaluation (seeds 100000..)")->check(CLI::Range(0, 100000))->capture_default_str();
   cmd->add_option("--eval-train-episodes", c.eval.train_episodes, "Train-seed episodes per evaluation (seeds 0..)")->check(CLI::Range(0, 100000))->capture_default_str();

@@ -25,6 +25,7 @@ struct TrainOptions {
   std::uint64_t seed  = 42;
   std::int64_t  steps = 0;
   int           batch = 0;
+  std::int64_t  warmup_steps = -1;  // -1 = the config's
   std::int64_t  checkpoint_every = 0;
   std::string   out;
   bool          resume = false;
@@ -42,6 +43,7 @@ void run_train(const TrainOptions& o) {
   train.seed = o.seed;
   if (o.steps > 0) train.steps = o.steps;
   if (o.batch > 0) train.batch_size = o.batch;
+  if (o.warmup_steps >= 0) train.warmup_steps = o.warmup_steps;
   if (o.checkpoint_every > 0) train.checkpoint_every = o.checkpoint_every;
   if (o.eval_every >= 0) train.eval.every = o.eval_every;
   if (o.eval_test >= 0) train.eval.test_episodes = o.eval_test;
@@ -89,6 +91,8 @@ RunFn add_train_command(CLI::App& root) {
   cmd->add_option("--seed", opt->seed, "Seed of initialization, shuffling and noise")->capture_default_str();
   cmd->add_option("--steps", opt->steps, "Optimizer steps (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--batch", opt->batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
+  cmd->add_option("--warmup-steps", opt->warmup_steps, "LR warm-up steps (overrides the config; scale it with --steps)")
+      ->check(CLI::Range(int64_t{0}, int64_t{100000000}));
   cmd->add_option("--checkpoint-every", opt->checkpoint_every, "Steps between checkpoints")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--out", opt->out, "Run directory")->required();
   cmd->add_flag("--resume", opt->resume, "Continue the run in --out from its checkpoint");

@@ -29,7 +29,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   fs::create_directories(cfg.out);
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
                           {"seeds", cfg.seeds}, {"config", cfg.config},   {"steps", cfg.steps},
-                          {"batch", cfg.batch}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
+                          {"batch", cfg.batch}, {"warmup_steps", cfg.warmup_steps}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
   write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
 
   std::vector<StudyRunStatus> status;
@@ -39,6 +39,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
     if (cfg.steps > 0) train.steps = cfg.steps;
     if (cfg.batch > 0) train.batch_size = cfg.batch;
+    if (cfg.warmup_steps >= 0) train.warmup_steps = cfg.warmup_steps;
     train.eval    = cfg.eval;
     train.threads = threads;
     for (const std::int64_t n : cfg.demos) {

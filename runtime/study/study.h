@@ -24,6 +24,7 @@ struct StudyConfig {
   std::string                config  = "cpu";  // preset or JSON file (runtime/train/run_config.h)
   std::int64_t               steps   = 0;      // optimizer steps per run (0 = the config's)
   int                        batch   = 0;      // 0 = the config's
+  std::int64_t               warmup_steps = -1;  // LR warm-up steps (-1 = the config's)
   // Periodic evals (every = 0: off) and the final evaluation use these settings; the default is
   // DP's protocol (50 test + 6 train episodes, 300 steps, the policy's DDPM 100 steps).
   PeriodicEvalConfig         eval;
