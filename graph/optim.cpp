@@ -15,6 +15,23 @@ void blocks(const Parallel& par, std::int64_t n, F&& fn) {
     for (std::int64_t b = b0; b < b1; ++b) fn(b * kBlock, std::min(n, (b + 1) * kBlock));
   });
 }
+// One block of AdamW, PyTorch's arithmetic order. Distinct buffers (restrict) and this file's
+// -fno-math-errno (graph/CMakeLists.txt) let the compiler vectorize the loop; sqrt is correctly
+// rounded either way, so the bits do not change.
+void adamw_block(float* __restrict p, float* __restrict m, float* __restrict v, const float* __restrict g,
+                 std::int64_t n, float decay, float b1, float one_m_b1, float b2, float one_m_b2, float step_size,
+                 float bc2s, float eps) {
+  for (std::int64_t k = 0; k < n; ++k) {
+    p[k] *= decay;
+    m[k] = m[k] * b1 + one_m_b1 * g[k];
+    v[k] = v[k] * b2 + one_m_b2 * g[k] * g[k];
+    p[k] -= step_size * (m[k] / (std::sqrt(v[k]) / bc2s + eps));
+  }
+}
+
+void ema_block(float* __restrict w, const float* __restrict p, std::int64_t n, float d, float one_m_d) {
+  for (std::int64_t k = 0; k < n; ++k) w[k] = w[k] * d + one_m_d * p[k];
+}
 }  // namespace
 
 AdamW::AdamW(ParamStore& params, const AdamWConfig& cfg) : params_(params), cfg_(cfg) {
@@ -57,13 +74,9 @@ void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& 
     float*      p     = e.value.data();
     float*      m     = m_.at(e.name).value.data();
     float*      v     = v_.at(e.name).value.data();
+    const float* gp    = g.data();
     blocks(par, e.value.size(), [&](std::int64_t lo, std::int64_t hi) {
-      for (std::int64_t k = lo; k < hi; ++k) {
-        p[k] *= decay;
-        m[k] = m[k] * b1 + one_m_b1 * g[static_cast<std::size_t>(k)];
-        v[k] = v[k] * b2 + one_m_b2 * g[static_cast<std::size_t>(k)] * g[static_cast<std::size_t>(k)];
-        p[k] -= step_size * (m[k] / (std::sqrt(v[k]) / bc2s + eps));
-      }
+      adamw_block(p + lo, m + lo, v + lo, gp + lo, hi - lo, decay, b1, one_m_b1, b2, one_m_b2, step_size, bc2s, eps);
     });
     ++i;
   }
@@ -108,7 +121,7 @@ void Ema::update(const ParamStore& params, const Parallel& par) {
     float*       w = ema_.at(e.name).value.data();
     const float* p = e.value.data();
     blocks(par, e.value.size(), [&](std::int64_t lo, std::int64_t hi) {
-      for (std::int64_t k = lo; k < hi; ++k) w[k] = w[k] * d + one_m_d * p[k];
+      ema_block(w + lo, p + lo, hi - lo, d, one_m_d);
     });
   }
   ++n_;
