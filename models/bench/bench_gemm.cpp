@@ -76,7 +76,8 @@ int main(int argc, char** argv) {
   libxsmm_init();
   fmt::print(stderr, "openblas core: {}\n", openblas_get_corename());
 
-  // conv1d forward: W [Co, Ci*5] x cols [Ci*5, 16*T]; dx: W^T dyg; dw: dyg [Co, B*T] x cols^T
+  // conv1d forward: W [Co, Ci*5] x cols [Ci*5, 16*T]; dx: W^T dyg; dw: dyg [Co, B*T] x cols^T, or
+  // (what conv1d_dw does now) its transpose cols [128, B*T] x dyt [B*T, Co] as a plain NN product
   const std::vector<Case> cases = {
       {"square", false, false, sq, sq, sq},
       {"small_fwd_l1 64x256x320", false, false, 64, 256, 320},
@@ -84,10 +85,12 @@ int main(int argc, char** argv) {
       {"small_fwd_l3 256x64x1280", false, false, 256, 64, 1280},
       {"small_dx_l1 320x256x64 (A^T)", true, false, 320, 256, 64},
       {"small_dw_l1 64x128x1024 (B^T)", false, true, 64, 128, 1024},
+      {"small_dw_l1 as NN: cols dyt 128x64x1024", false, false, 128, 64, 1024},
       {"paper_fwd_l1 256x256x1280", false, false, 256, 256, 1280},
       {"paper_fwd_l3 1024x64x5120", false, false, 1024, 64, 5120},
       {"paper_dx_l3 5120x64x1024 (A^T)", true, false, 5120, 64, 1024},
       {"paper_dw_l3 1024x128x256 (B^T)", false, true, 1024, 128, 256},
+      {"paper_dw_l3 as NN: cols dyt 128x1024x256", false, false, 128, 1024, 256},
   };
   graph::Rng rng(3);
   for (const Case& cs : cases) {

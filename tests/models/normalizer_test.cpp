@@ -14,7 +14,7 @@ TEST(Normalizer, LimitsMapMinMaxToMinusOneOne) {
   std::vector<float>       y(6), back(6);
   n.normalize(x, y);
   EXPECT_FLOAT_EQ(y[0], -1.0f);
-  EXPECT_FLOAT_EQ(y[2], 0.0f);
+  EXPECT_NEAR(y[2], 0.0f, 1e-6);  // x * scale + offset: a fused multiply-add (release) leaves ~3e-8
   EXPECT_FLOAT_EQ(y[4], 1.0f);
   EXPECT_FLOAT_EQ(y[1], 0.0f);
   EXPECT_FLOAT_EQ(n.scale[1], 1.0f);
