@@ -87,6 +87,12 @@ int main(int argc, char** argv) {
       {"small_dw_l1 64x128x1024 (B^T)", false, true, 64, 128, 1024},
       {"small_dw_l1 as NN: cols dyt 128x64x1024", false, false, 128, 64, 1024},
       {"paper_fwd_l1 256x256x1280", false, false, 256, 256, 1280},
+      // batch 1 (sampling): one sample's time steps are the GEMM's columns
+      {"b1_small_fwd_l1 64x16x320", false, false, 64, 16, 320},
+      {"b1_small_fwd_l3 256x4x1280", false, false, 256, 4, 1280},
+      {"b1_small_mid 256x4x1280", false, false, 256, 4, 1280},
+      {"b1_paper_fwd_l3 1024x4x5120", false, false, 1024, 4, 5120},
+      {"b1_paper_up 512x8x10240", false, false, 512, 8, 10240},
       {"paper_fwd_l3 1024x64x5120", false, false, 1024, 64, 5120},
       {"paper_dx_l3 5120x64x1024 (A^T)", true, false, 5120, 64, 1024},
       {"paper_dw_l3 1024x128x256 (B^T)", false, true, 1024, 128, 256},
