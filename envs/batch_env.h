@@ -21,22 +21,21 @@
 #include <vector>
 
 #include "common/error.h"
+#include "envs/dtype.h"
 
 namespace loom::envs {
-
-enum class Dtype : std::uint8_t { f32, u8 };
 
 // One named per-env array in the batch, e.g. "state" [5] f32 or "image" [96, 96, 3] u8.
 struct FieldSpec {
   std::string      name;
   std::vector<int> shape;           // per env (the batch adds a leading N)
-  Dtype            dtype = Dtype::f32;
+  DType            dtype = DType::f32;
   std::size_t elements() const {
     std::size_t n = 1;
     for (int d : shape) n *= static_cast<std::size_t>(d);
     return n;
   }
-  std::size_t bytes() const { return elements() * (dtype == Dtype::f32 ? 4 : 1); }
+  std::size_t bytes() const { return elements() * dtype_size(dtype); }
 };
 
 struct EnvSpec {

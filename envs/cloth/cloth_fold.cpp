@@ -67,7 +67,7 @@ EnvSpec ClothFold::spec(const Config& cfg) {
     s.fields.push_back({.name = "cloth_dims", .shape = {2}});
   }
   if (cfg.image_size > 0)
-    s.fields.push_back({.name = "image", .shape = {cfg.image_size, cfg.image_size, 3}, .dtype = Dtype::u8});
+    s.fields.push_back({.name = "image", .shape = {cfg.image_size, cfg.image_size, 3}, .dtype = DType::u8});
   return s;
 }
 

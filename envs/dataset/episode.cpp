@@ -41,13 +41,6 @@ bool valid_key(const std::string& key) {
 
 }  // namespace
 
-std::string_view dtype_name(DType dtype) {
-  return dtype == DType::f32 ? "float32" : "uint8";
-}
-std::size_t dtype_size(DType dtype) {
-  return dtype == DType::f32 ? 4 : 1;
-}
-
 Array Array::f32(std::vector<std::int64_t> shape, std::vector<float> values) {
   check_shape(shape, values.size());
   Array a;

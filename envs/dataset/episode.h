@@ -11,13 +11,10 @@
 #include <string_view>
 #include <vector>
 
+#include "envs/dtype.h"
+
 namespace loom::envs {
 
-// The element types a dataset array may have. float32 for everything numeric; uint8 for images
-// (and any array whose values are bytes).
-enum class DType : std::uint8_t { f32, u8 };
-std::string_view dtype_name(DType dtype);  // "float32", "uint8" (numpy's names)
-std::size_t      dtype_size(DType dtype);
 
 // One per-step array: shape [L, d1, d2, ...] (C order, L = steps), float32 or uint8.
 class Array {

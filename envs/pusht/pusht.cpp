@@ -105,7 +105,7 @@ EnvSpec PushT::spec(const Config& cfg) {
                               {.name = "coverage", .shape = {1}},
                               {.name = "n_contacts", .shape = {1}}}};
   if (cfg.render_image)
-    spec.fields.push_back({.name = "image", .shape = {kObsSize, kObsSize, 3}, .dtype = Dtype::u8});
+    spec.fields.push_back({.name = "image", .shape = {kObsSize, kObsSize, 3}, .dtype = DType::u8});
   return spec;
 }
 

@@ -20,7 +20,7 @@ class WalkEnv {
   };
   static envs::EnvSpec spec(const Config&) {
     return {.task = "walk", .action_dim = 1, .max_steps = 100,
-            .fields = {{.name = "pos", .shape = {1}}, {.name = "pixels", .shape = {2, 2}, .dtype = envs::Dtype::u8}}};
+            .fields = {{.name = "pos", .shape = {1}}, {.name = "pixels", .shape = {2, 2}, .dtype = envs::DType::u8}}};
   }
   explicit WalkEnv(const Config& cfg) : cfg_(cfg) {}
   void reset(std::uint64_t seed, const envs::Slot& out) {
