@@ -6,8 +6,6 @@
 // Prints one JSON line: ms per step (median, min, max), samples/s, arena and naive bytes.
 #include <fmt/format.h>
 
-#include <algorithm>
-#include <chrono>
 #include <cstdlib>
 #include <cstring>
 #include <string>
@@ -16,6 +14,7 @@
 #include "graph/optim.h"
 #include "graph/program.h"
 #include "graph/rng.h"
+#include "models/bench/bench_util.h"
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -68,26 +67,8 @@ int main(int argc, char** argv) {
   std::vector<std::span<const float>> gs;
   for (const auto& gt : grads) gs.push_back(p.value(gt));
 
-  std::vector<double> ms;
-  for (int s = 0; s < steps + 2; ++s) {
-    const auto t0 = std::chrono::steady_clock::now();
-    p.run(par);
-    opt.step(gs, par);
-    const auto t1 = std::chrono::steady_clock::now();
-    if (s >= 2) ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-  }
-  p.set_profiling(true);
-  for (int s = 0; s < 3; ++s) p.run(par);
-  double total = 0;
-  for (const auto& t : p.op_times()) total += t.seconds;
-  for (const auto& t : p.op_times())
-    fmt::print(stderr, "{:>22} {:8.2f} ms/run {:5.1f}%\n", t.op, 1000.0 * t.seconds / 3, 100.0 * t.seconds / total);
-  std::vector<double> sorted = ms;
-  std::sort(sorted.begin(), sorted.end());
-  const double med = sorted[sorted.size() / 2];
-  fmt::print("{{\"batch\": {}, \"threads\": {}, \"params\": {}, \"ms_median\": {:.2f}, \"ms_min\": {:.2f}, \"ms_max\": {:.2f}, "
-             "\"samples_per_s\": {:.1f}, \"arena_bytes\": {}, \"naive_bytes\": {}, \"loss\": {:.4f}}}\n",
-             b, threads, g.param_count(), med, sorted.front(), sorted.back(), 1000.0 * b / med, p.plan().arena_bytes(),
-             p.plan().naive_bytes(), p.value(loss)[0]);
+  const bench::StepTimes st = bench::time_training_steps(p, opt, gs, par, steps);
+  bench::print_op_profile(p, par);
+  fmt::print("{{{}}}\n", bench::step_json_fields(st, b, threads, g.param_count(), p, p.value(loss)[0]));
   return 0;
 }
