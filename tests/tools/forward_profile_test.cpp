@@ -121,6 +121,16 @@ TEST(ForwardCommand, BadInputsNameTheKeyAndShape) {
   }
 }
 
+// the cells of one Markdown table row ("| a | b |" -> {" a ", " b "})
+std::vector<std::string> cells_of(const std::string& line) {
+  std::vector<std::string> cells;
+  std::stringstream        ss(line);
+  std::string              c;
+  std::getline(ss, c, '|');
+  while (std::getline(ss, c, '|')) cells.push_back(c);
+  return cells;
+}
+
 // the cells of the first table row after a header line containing `header`
 std::vector<std::string> row_after(const std::string& text, const std::string& header, int row = 0) {
   std::istringstream in(text.substr(text.find(header)));
@@ -128,12 +138,14 @@ std::vector<std::string> row_after(const std::string& text, const std::string& h
   std::getline(in, line);  // header
   std::getline(in, line);  // |---|
   for (int i = 0; i <= row; ++i) std::getline(in, line);
-  std::vector<std::string> cells;
-  std::stringstream        ss(line);
-  std::string              c;
-  std::getline(ss, c, '|');
-  while (std::getline(ss, c, '|')) cells.push_back(c);
-  return cells;
+  return cells_of(line);
+}
+
+// the cells of the first line that starts with `prefix` (empty if none)
+std::vector<std::string> row_starting(const std::string& text, const std::string& prefix) {
+  const std::size_t at = text.find("\n" + prefix);
+  if (at == std::string::npos) return {};
+  return cells_of(text.substr(at + 1, text.find('\n', at + 1) - at - 1));
 }
 
 TEST(ProfileModelCommand, TinyUnetTablesParse) {
@@ -158,11 +170,7 @@ TEST(ProfileModelCommand, TinyUnetTablesParse) {
   double share = 0;
   bool   conv  = false;
   while (std::getline(in, line) && line.rfind("|", 0) == 0) {
-    std::stringstream        ss(line);
-    std::vector<std::string> c;
-    std::string              cell;
-    std::getline(ss, cell, '|');
-    while (std::getline(ss, cell, '|')) c.push_back(cell);
+    const std::vector<std::string> c = cells_of(line);
     share += std::stod(c[2]);
     if (c[0] == " conv1d ") conv = std::stod(c[3]) > 0;
   }
@@ -196,14 +204,8 @@ TEST(ProfileModelCommand, ImageModelCountsThePeersEncoderFlops) {
   ASSERT_EQ(tiny.exit_code, 0) << tiny.err;
   const auto unet = row_after(tiny.out, "| model | params |");
   EXPECT_EQ(std::stoll(train[1]) - std::stoll(unet[1]), 11176512);
-  const std::size_t at = r.out.find("| conv2d |");
-  ASSERT_NE(at, std::string::npos) << r.out;
-  std::stringstream        ss(r.out.substr(at, r.out.find('\n', at) - at));
-  std::vector<std::string> c;
-  std::string              cell;
-  std::getline(ss, cell, '|');
-  while (std::getline(ss, cell, '|')) c.push_back(cell);
-  ASSERT_GE(c.size(), 4u);
+  const std::vector<std::string> c = row_starting(r.out, "| conv2d |");
+  ASSERT_GE(c.size(), 4u) << r.out;
   EXPECT_NEAR(std::stod(c[3]), 1.184, 0.002);  // GFLOP/step at batch 1
   EXPECT_GE(row_after(r.out, "| sampler | steps |", 1).size(), 5u);
 }
