@@ -68,21 +68,35 @@ void conv1d_ref(const KernelCtx& c) {
       }
 }
 
-// one GEMM per chunk of kBatchChunk batch rows: Y [Co, nb*To] = W [Co, Ci*K] cols [Ci*K, nb*To],
-// so W is packed once per chunk rather than once per row, then Y is scattered to [B, Co, To]
+// Work items for small batches: with fewer than kMinItems chunks (sampling at batch 1..47), the
+// output channels are split too, so both cores work on a batch-1 convolution; a function of the
+// shapes only, never of the thread count.
+constexpr std::int64_t kMinItems = 4;
+std::int64_t co_blocks(const Geo& g) {
+  const std::int64_t chunks = (g.b + kBatchChunk - 1) / kBatchChunk;
+  if (chunks >= kMinItems) return 1;
+  return std::min<std::int64_t>((kMinItems + chunks - 1) / chunks, std::max<std::int64_t>(1, g.co / 16));
+}
+
+// one GEMM per chunk of kBatchChunk batch rows (and block of output channels):
+// Y [co rows, nb*To] = W [co rows, Ci*K] cols [Ci*K, nb*To], so W is packed once per chunk rather
+// than once per row, then Y is scattered to [B, Co, To]
 void conv1d_fast(const KernelCtx& c) {
   const Geo          g   = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
-  const std::int64_t cik = g.ci * g.k;
-  c.par.for_range((g.b + kBatchChunk - 1) / kBatchChunk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+  const std::int64_t cik = g.ci * g.k, nco = co_blocks(g), co_per = (g.co + nco - 1) / nco;
+  const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
+  c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
-    float* y   = col + cik * kBatchChunk * g.to;         // [Co, chunk*To]
-    for (std::int64_t chunk = lo; chunk < hi; ++chunk) {
+    float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t chunk = item / nco, co0 = item % nco * co_per, rows = std::min(co_per, g.co - co0);
       const std::int64_t b0 = chunk * kBatchChunk, nb = std::min(kBatchChunk, g.b - b0), n = nb * g.to;
+      if (rows <= 0) continue;
       for (std::int64_t j = 0; j < nb; ++j) im2col(col + j * g.to, n, in(c, 0) + (b0 + j) * g.ci * g.ti, g);
-      sgemm(false, false, g.co, n, cik, 1.0f, in(c, 1), cik, col, n, 0.0f, y, n);
+      sgemm(false, false, rows, n, cik, 1.0f, in(c, 1) + co0 * cik, cik, col, n, 0.0f, y, n);
       for (std::int64_t j = 0; j < nb; ++j)
-        for (std::int64_t co = 0; co < g.co; ++co)
-          std::copy(y + co * n + j * g.to, y + co * n + (j + 1) * g.to, c.out + ((b0 + j) * g.co + co) * g.to);
+        for (std::int64_t r = 0; r < rows; ++r)
+          std::copy(y + r * n + j * g.to, y + r * n + (j + 1) * g.to, c.out + ((b0 + j) * g.co + co0 + r) * g.to);
     }
   });
 }

@@ -230,6 +230,7 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
   const models::NoiseScheduler sched;
   std::printf("## Sampling latency: %s, %d threads\n\n| sampler | steps | batch | ms/call | ms/sample |\n"
               "|---|---:|---:|---:|---:|\n", o.model.c_str(), par.workers());
+  std::string sampling_ops;
   for (int b : o.sample_batches) {
     graph::Graph        g;
     const ModelGraph    m = build_model(g, o, cfg, b, /*with_encoder=*/false);
@@ -287,8 +288,20 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
       std::printf("| %s | %d | %d | %.2f | %.3f |\n", name.c_str(), steps, b, 1e3 * s, 1e3 * s / b);
       std::fflush(stdout);
     }
+    if (b == o.sample_batches.back()) {  // where one denoising step's time goes, at the largest batch
+      p.set_profiling(true);
+      constexpr int runs = 5;
+      for (int r = 0; r < runs; ++r) p.run(par);
+      p.set_profiling(false);
+      double total = 0;
+      for (const auto& t : p.op_times()) total += t.seconds;
+      sampling_ops = fmt::format("### Per op, one denoising step at batch {} (U-Net forward, profiled over {} runs)\n\n"
+                                 "| op | ms/step | share |\n|---|---:|---:|\n", b, runs);
+      for (const auto& t : p.op_times())
+        sampling_ops += fmt::format("| {} | {:.3f} | {:.1f}% |\n", t.op, 1e3 * t.seconds / runs, 100.0 * t.seconds / total);
+    }
   }
-  std::printf("\n");
+  std::printf("\n%s\n", sampling_ops.c_str());
 }
 
 void run_profile_model(const ProfileModelOptions& o) {
