@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "ops/binary.h"
+#include "ops/broadcast.h"
 #include "ops/gemm.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
@@ -64,7 +65,8 @@ void conv1d_ref(const KernelCtx& c) {
             const std::int64_t ti = t * g.s - g.p + kk;
             if (ti >= 0 && ti < g.ti) acc += static_cast<double>(w[(co * g.ci + ci) * g.k + kk]) * x[(b * g.ci + ci) * g.ti + ti];
           }
-        c.out[(b * g.co + co) * g.to + t] = static_cast<float>(acc);
+        const float y = static_cast<float>(acc);
+        c.out[(b * g.co + co) * g.to + t] = c.node.inputs.size() > 2 ? y + in(c, 2)[co] : y;
       }
 }
 
@@ -85,6 +87,7 @@ void conv1d_fast(const KernelCtx& c) {
   const Geo          g   = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
   const std::int64_t cik = g.ci * g.k, nco = co_blocks(g), co_per = (g.co + nco - 1) / nco;
   const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
+  const float*       bias  = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
   c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
@@ -95,8 +98,13 @@ void conv1d_fast(const KernelCtx& c) {
       for (std::int64_t j = 0; j < nb; ++j) im2col(col + j * g.to, n, in(c, 0) + (b0 + j) * g.ci * g.ti, g);
       sgemm(false, false, rows, n, cik, 1.0f, in(c, 1) + co0 * cik, cik, col, n, 0.0f, y, n);
       for (std::int64_t j = 0; j < nb; ++j)
-        for (std::int64_t r = 0; r < rows; ++r)
-          std::copy(y + r * n + j * g.to, y + r * n + (j + 1) * g.to, c.out + ((b0 + j) * g.co + co0 + r) * g.to);
+        for (std::int64_t r = 0; r < rows; ++r) {
+          const float* src = y + r * n + j * g.to;
+          float*       dst = c.out + ((b0 + j) * g.co + co0 + r) * g.to;
+          if (bias == nullptr) std::copy(src, src + g.to, dst);
+          else
+            for (std::int64_t t = 0; t < g.to; ++t) dst[t] = src[t] + bias[co0 + r];
+        }
     }
   });
 }
@@ -111,6 +119,7 @@ void conv1d_backward(graph::BackwardCtx& c) {
   const Tensor      x = c.input(0), w = c.input(1), dy = c.dy;
   if (c.need(0)) c.set(0, conv1d_dx(dy, w, x.dim(2), a.stride, a.pad));
   if (c.need(1)) c.set(1, conv1d_dw(dy, x, static_cast<int>(w.dim(2)), a.stride, a.pad));
+  if (c.node().inputs.size() > 2 && c.need(2)) c.set(2, reshape(sum_to(dy, {1, w.dim(0), 1}), {w.dim(0)}));
 }
 
 // ---- conv1d_dx -------------------------------------------------------------------------------
@@ -244,14 +253,18 @@ std::int64_t out_len(std::int64_t ti, std::int64_t k, int s, int p) { return (ti
 
 }  // namespace
 
-Tensor conv1d(Tensor x, Tensor w, int stride, int pad) {
+Tensor conv1d(Tensor x, Tensor w, int stride, int pad, Tensor bias) {
   graph::Graph& g = x.graph();
   if (x.rank() != 3 || w.rank() != 3) g.fail("conv1d", "needs x [B, Ci, T] and w [Co, Ci, K], got {} and {}", x.shape().str(), w.shape().str());
   if (x.dim(1) != w.dim(1)) g.fail("conv1d", "x has {} channels, w expects {}", x.dim(1), w.dim(1));
   if (stride < 1 || pad < 0) g.fail("conv1d", "stride {} must be >= 1 and padding {} >= 0", stride, pad);
   if (x.dim(2) + 2 * pad < w.dim(2)) g.fail("conv1d", "input length {} + 2*{} is shorter than the kernel {}", x.dim(2), pad, w.dim(2));
-  return g.add_node(&conv1d_op, {x, w}, {x.dim(0), w.dim(0), out_len(x.dim(2), w.dim(2), stride, pad)},
-                    Conv1dAttrs{stride, pad, x.dim(2), static_cast<int>(w.dim(2))});
+  const graph::Shape y{x.dim(0), w.dim(0), out_len(x.dim(2), w.dim(2), stride, pad)};
+  const Conv1dAttrs  a{stride, pad, x.dim(2), static_cast<int>(w.dim(2))};
+  if (!bias.valid()) return g.add_node(&conv1d_op, {x, w}, y, a);
+  if (bias.rank() != 1 || bias.dim(0) != w.dim(0))
+    g.fail("conv1d", "bias must be [{}] (one per output channel), got {}", w.dim(0), bias.shape().str());
+  return g.add_node(&conv1d_op, {x, w, bias}, y, a);
 }
 
 Tensor conv1d_dx(Tensor dy, Tensor w, std::int64_t t_in, int stride, int pad) {
@@ -278,9 +291,8 @@ Tensor conv1d(const graph::Scope& s, Tensor x, int out, int k, const Conv1dDef& 
   if (x.rank() != 3) g.fail("conv1d", "input must be [B, C, T], got {}", x.shape().str());
   const float bound = 1.0f / std::sqrt(static_cast<float>(x.dim(1) * k));
   Tensor      w     = s.param("weight", {out, x.dim(1), k}, graph::ParamInit::uniform(bound));  // [out, in, k]
-  Tensor      y     = conv1d(x, w, def.stride, def.pad < 0 ? k / 2 : def.pad);                  // [B, out, To]
-  if (def.bias) y = add(y, reshape(s.param("bias", {out}, graph::ParamInit::uniform(bound)), {1, out, 1}));
-  return y;
+  Tensor      b     = def.bias ? s.param("bias", {out}, graph::ParamInit::uniform(bound)) : Tensor{};
+  return conv1d(x, w, def.stride, def.pad < 0 ? k / 2 : def.pad, b);  // [B, out, To]
 }
 
 Tensor conv_transpose1d(const graph::Scope& s, Tensor x, int out, int k, const ConvTranspose1dDef& def) {

@@ -1,5 +1,5 @@
 // 1-D convolution over time, its two adjoints, and the layers built from them (PyTorch layouts).
-//   conv1d(x, w):          x [B, Ci, Ti], w [Co, Ci, K]  ->  y [B, Co, To], To = (Ti + 2p - K)/s + 1
+//   conv1d(x, w[, b]):     x [B, Ci, Ti], w [Co, Ci, K] (, b [Co])  ->  y [B, Co, To], To = (Ti + 2p - K)/s + 1
 //   conv1d_dx(dy, w, Ti):  dy [B, Co, To], w [Co, Ci, K] ->  dx [B, Ci, Ti]  (adjoint in x)
 //   conv1d_dw(dy, x, K):   dy [B, Co, To], x [B, Ci, Ti] ->  dw [Co, Ci, K]  (adjoint in w)
 // ConvTranspose1d is conv1d_dx with the transposed conv's weight [Ci, Co, K] read as [Co', Ci', K]:
@@ -24,7 +24,9 @@ struct Conv1dAttrs {
   int          k      = 0;  // conv1d_dw: the kernel size
 };
 
-graph::Tensor conv1d(graph::Tensor x, graph::Tensor w, int stride = 1, int pad = 0);
+// bias [Co] (optional): added to every output position in the same pass (y + bias, the result of
+// a separate broadcast add bit for bit, one memory pass fewer)
+graph::Tensor conv1d(graph::Tensor x, graph::Tensor w, int stride = 1, int pad = 0, graph::Tensor bias = {});
 graph::Tensor conv1d_dx(graph::Tensor dy, graph::Tensor w, std::int64_t t_in, int stride, int pad);
 graph::Tensor conv1d_dw(graph::Tensor dy, graph::Tensor x, int k, int stride, int pad);
 

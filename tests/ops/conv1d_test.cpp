@@ -1,6 +1,7 @@
 // conv1d, conv1d_dx (ConvTranspose1d) and conv1d_dw: fast == ref, gradients, splits, PyTorch.
 #include <gtest/gtest.h>
 
+#include "graph/program.h"
 #include "ops/ops.h"
 #include "tests/ops/golden.h"
 #include "tests/ops/op_harness.h"
@@ -17,6 +18,32 @@ TEST(Conv1d, FastMatchesRefGradientsAndSplits) {
     check_all({.inputs = {{{3, 4, 9}}, {{5, 4, k}}},
                .build  = [=](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], s, p); }});
   }
+}
+
+// the fused bias: gradients through all three inputs, and bit for bit the separate broadcast add
+TEST(Conv1d, FusedBiasMatchesRefGradientsAndTheSeparateAdd) {
+  check_all({.inputs = {{{3, 4, 9}}, {{5, 4, 5}}, {{5}}},
+             .build  = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, 2, x[2]); }});
+  // forward and all gradients of sum(y * r), fused and unfused, on the same inputs
+  auto run = [](bool fused) {
+    graph::Graph      g;
+    const Tensor      x = g.input("x", {20, 8, 6}), w = g.input("w", {24, 8, 5}), b = g.input("b", {24});
+    const Tensor      r = g.input("r", {20, 24, 6});
+    const Tensor      y = fused ? ops::conv1d(x, w, 1, 2, b) : ops::add(ops::conv1d(x, w, 1, 2), ops::reshape(b, {1, 24, 1}));
+    const Tensor      l = ops::sum(ops::mul(y, r));
+    auto              grads = ops::gradients(l, {x, w, b});
+    std::vector<Tensor> outs{y};
+    outs.insert(outs.end(), grads.begin(), grads.end());
+    graph::ParamStore ps;
+    graph::Program    p(g, outs, ps);
+    std::uint64_t     i = 0;
+    for (const Tensor& in : {x, w, b, r}) fill_uniform(p.input(in), 9, i++, -1, 1);
+    p.run(graph::SerialParallel{});
+    std::vector<std::vector<float>> vals;
+    for (const Tensor& o : outs) vals.emplace_back(p.value(o).begin(), p.value(o).end());
+    return vals;
+  };
+  EXPECT_EQ(run(true), run(false));
 }
 
 TEST(Conv1d, DxFastMatchesRefGradientsAndSplits) {  // the transposed convolution, k4 s2 p1
