@@ -1,6 +1,8 @@
 #include "ops/conv1d.h"
 
+#include <algorithm>
 #include <cmath>
+#include <utility>
 
 #include "ops/binary.h"
 #include "ops/broadcast.h"
@@ -28,15 +30,27 @@ Geo geo(const Shape& x, const Shape& y, const Shape& w, const Conv1dAttrs& a) {
 
 // cols [Ci*K, To] of one batch row x_b [Ci, Ti], written with row stride ld (the columns of
 // several batch rows sit side by side); zero where the window leaves the input
+// the output positions t whose input ti = t*s - p + kk lies inside [0, Ti): [lo, hi)
+std::pair<std::int64_t, std::int64_t> valid_range(const Geo& g, std::int64_t kk) {
+  const std::int64_t off = g.p - kk;  // ti = t*s - off
+  const std::int64_t lo  = std::min(g.to, off > 0 ? (off + g.s - 1) / g.s : std::int64_t{0});
+  const std::int64_t hi  = std::clamp((g.ti + off + g.s - 1) / g.s, lo, g.to);
+  return {lo, hi};
+}
+
 void im2col(float* col, std::int64_t ld, const float* xb, const Geo& g) {
-  for (std::int64_t ci = 0; ci < g.ci; ++ci)
-    for (std::int64_t kk = 0; kk < g.k; ++kk) {
-      float* row = col + (ci * g.k + kk) * ld;
-      for (std::int64_t t = 0; t < g.to; ++t) {
-        const std::int64_t ti = t * g.s - g.p + kk;
-        row[t]                = (ti >= 0 && ti < g.ti) ? xb[ci * g.ti + ti] : 0.0f;
-      }
+  for (std::int64_t kk = 0; kk < g.k; ++kk) {
+    const auto [lo, hi] = valid_range(g, kk);  // the same for every channel
+    for (std::int64_t ci = 0; ci < g.ci; ++ci) {
+      float*       row = col + (ci * g.k + kk) * ld;
+      const float* src = xb + ci * g.ti + (lo * g.s - g.p + kk);
+      std::fill(row, row + lo, 0.0f);
+      if (g.s == 1) std::copy(src, src + (hi - lo), row + lo);
+      else
+        for (std::int64_t t = lo; t < hi; ++t, src += g.s) row[t] = *src;
+      std::fill(row + hi, row + g.to, 0.0f);
     }
+  }
 }
 
 // dx_b [Ci, Ti] += col2im(cols [Ci*K, To] with row stride ld)
@@ -218,13 +232,13 @@ void conv1d_dw_fast(const KernelCtx& c) {
       const std::int64_t r0 = blk * kColBlock, w = std::min(kColBlock, cik - r0);
       for (std::int64_t r = 0; r < w; ++r) {
         const std::int64_t ci = (r0 + r) / g.k, kk = (r0 + r) % g.k;
-        float*             row = col + r * n;
+        const auto [tlo, thi] = valid_range(g, kk);
         for (std::int64_t b = 0; b < g.b; ++b) {
-          const float* xb = in(c, 1) + (b * g.ci + ci) * g.ti;
-          for (std::int64_t t = 0; t < g.to; ++t) {
-            const std::int64_t ti = t * g.s - g.p + kk;
-            row[b * g.to + t]     = (ti >= 0 && ti < g.ti) ? xb[ti] : 0.0f;
-          }
+          float*       row = col + r * n + b * g.to;
+          const float* src = in(c, 1) + (b * g.ci + ci) * g.ti + (tlo * g.s - g.p + kk);
+          std::fill(row, row + tlo, 0.0f);
+          for (std::int64_t t = tlo; t < thi; ++t, src += g.s) row[t] = *src;
+          std::fill(row + thi, row + g.to, 0.0f);
         }
       }
       sgemm(false, true, g.co, w, n, 1.0f, dyg, n, col, n, 0.0f, c.out + r0, cik);  // dyg cols^T
