@@ -17,15 +17,28 @@ struct Groups {
 };
 Groups groups_of(const Shape& x, int g) { return {x[0] * g, x.numel() / (x[0] * g)}; }
 
+// sum of f(i) over [0, n) in double with kLanes partial sums (lane i % kLanes), added in a fixed
+// order: the same bits on every call, and no serial chain of dependent double adds (which made
+// these loops latency-bound at one element per ~4 cycles)
+constexpr int kLanes = 8;
+template <typename F>
+double lane_sum(std::int64_t n, F&& f) {
+  double             acc[kLanes] = {};
+  const std::int64_t nv          = n / kLanes * kLanes;
+  for (std::int64_t i = 0; i < nv; i += kLanes)
+    for (int l = 0; l < kLanes; ++l) acc[l] += f(i + l);
+  for (std::int64_t i = nv; i < n; ++i) acc[i - nv] += f(i);
+  double s = 0.0;
+  for (int l = 0; l < kLanes; ++l) s += acc[l];
+  return s;
+}
+
 struct Stats {
   double mean, rstd;
 };
 Stats stats(const float* x, std::int64_t n, float eps) {
-  double s = 0.0;
-  for (std::int64_t i = 0; i < n; ++i) s += x[i];
-  const double mean = s / static_cast<double>(n);
-  double       v    = 0.0;
-  for (std::int64_t i = 0; i < n; ++i) v += (x[i] - mean) * (x[i] - mean);
+  const double mean = lane_sum(n, [&](std::int64_t i) { return static_cast<double>(x[i]); }) / static_cast<double>(n);
+  const double v    = lane_sum(n, [&](std::int64_t i) { return (x[i] - mean) * (x[i] - mean); });
   return {mean, 1.0 / std::sqrt(v / static_cast<double>(n) + eps)};
 }
 
@@ -35,12 +48,9 @@ void forward_group(float* y, const float* x, std::int64_t n, float eps) {
 }
 
 void backward_group(float* dx, const float* dy, const float* x, std::int64_t n, float eps) {
-  const Stats st = stats(x, n, eps);
-  double      sdy = 0.0, sdyx = 0.0;  // sum(dy), sum(dy * xhat)
-  for (std::int64_t i = 0; i < n; ++i) {
-    sdy += dy[i];
-    sdyx += dy[i] * ((x[i] - st.mean) * st.rstd);
-  }
+  const Stats  st   = stats(x, n, eps);
+  const double sdy  = lane_sum(n, [&](std::int64_t i) { return static_cast<double>(dy[i]); });
+  const double sdyx = lane_sum(n, [&](std::int64_t i) { return dy[i] * ((x[i] - st.mean) * st.rstd); });
   const double mdy = sdy / static_cast<double>(n), mdyx = sdyx / static_cast<double>(n);
   for (std::int64_t i = 0; i < n; ++i)
     dx[i] = static_cast<float>(st.rstd * (dy[i] - mdy - (x[i] - st.mean) * st.rstd * mdyx));
