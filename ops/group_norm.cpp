@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "ops/binary.h"
+#include "ops/broadcast.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
 #include "ops/shape_ops.h"
@@ -42,9 +43,37 @@ Stats stats(const float* x, std::int64_t n, float eps) {
   return {mean, 1.0 / std::sqrt(v / static_cast<double>(n) + eps)};
 }
 
-void forward_group(float* y, const float* x, std::int64_t n, float eps) {
+// w, b: the group's first channel's affine weight and bias (nullptr: none); `spatial` positions
+// per channel
+void forward_group(float* y, const float* x, std::int64_t n, float eps, const float* w = nullptr,
+                   const float* b = nullptr, std::int64_t spatial = 1) {
   const Stats st = stats(x, n, eps);
-  for (std::int64_t i = 0; i < n; ++i) y[i] = static_cast<float>((x[i] - st.mean) * st.rstd);
+  if (w == nullptr) {
+    for (std::int64_t i = 0; i < n; ++i) y[i] = static_cast<float>((x[i] - st.mean) * st.rstd);
+    return;
+  }
+  for (std::int64_t ch = 0, i = 0; i < n; ++ch)
+    for (std::int64_t e = i + spatial; i < e; ++i) {
+      const float xhat = static_cast<float>((x[i] - st.mean) * st.rstd);
+      y[i]             = xhat * w[ch] + b[ch];
+    }
+}
+
+// the affine inputs of a group_norm node (nullptr when it has none) and the layout they need
+struct Affine {
+  const float* w = nullptr;
+  const float* b = nullptr;
+  std::int64_t channels_per_group = 0, spatial = 1, groups = 1;
+  const float* w_of(std::int64_t group) const { return w ? w + group % groups * channels_per_group : nullptr; }
+  const float* b_of(std::int64_t group) const { return b ? b + group % groups * channels_per_group : nullptr; }
+};
+Affine affine_of(const KernelCtx& c, int groups) {
+  Affine a;
+  if (c.node.inputs.size() < 3) return a;
+  const Shape& x = in_shape(c, 0);
+  a.w = in(c, 1), a.b = in(c, 2), a.groups = groups, a.channels_per_group = x[1] / groups;
+  a.spatial = x.numel() / (x[0] * x[1]);
+  return a;
 }
 
 void backward_group(float* dx, const float* dy, const float* x, std::int64_t n, float eps) {
@@ -59,7 +88,9 @@ void backward_group(float* dx, const float* dy, const float* x, std::int64_t n, 
 void group_norm_ref(const KernelCtx& c) {
   const auto&  a  = c.node.attr<GroupNormAttrs>();
   const Groups gs = groups_of(out_shape(c), a.groups);
-  for (std::int64_t i = 0; i < gs.count; ++i) forward_group(c.out + i * gs.n, in(c, 0) + i * gs.n, gs.n, a.eps);
+  const Affine af = affine_of(c, a.groups);
+  for (std::int64_t i = 0; i < gs.count; ++i)
+    forward_group(c.out + i * gs.n, in(c, 0) + i * gs.n, gs.n, a.eps, af.w_of(i), af.b_of(i), af.spatial);
 }
 
 // fast: the same per-group arithmetic (statistics in double need no vector tricks at these
@@ -67,14 +98,27 @@ void group_norm_ref(const KernelCtx& c) {
 void group_norm_fast(const KernelCtx& c) {
   const auto&  a  = c.node.attr<GroupNormAttrs>();
   const Groups gs = groups_of(out_shape(c), a.groups);
+  const Affine af = affine_of(c, a.groups);
   c.par.for_range(gs.count, grain_for(gs.n), [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t i = lo; i < hi; ++i) forward_group(c.out + i * gs.n, in(c, 0) + i * gs.n, gs.n, a.eps);
+    for (std::int64_t i = lo; i < hi; ++i)
+      forward_group(c.out + i * gs.n, in(c, 0) + i * gs.n, gs.n, a.eps, af.w_of(i), af.b_of(i), af.spatial);
   });
 }
 
+// with the affine part: what the rules of xhat * w + b (broadcasting mul and add) would give
 void group_norm_rule(graph::BackwardCtx& c) {
   const GroupNormAttrs a = c.node().attr<GroupNormAttrs>();
-  c.set(0, group_norm_backward(c.dy, c.input(0), a));
+  const Tensor         x = c.input(0);
+  if (c.node().inputs.size() < 3) {
+    c.set(0, group_norm_backward(c.dy, x, a));
+    return;
+  }
+  Shape pshape{1, x.dim(1)};
+  for (int i = 2; i < x.rank(); ++i) pshape.push_back(1);
+  const Tensor w = c.input(1);
+  if (c.need(0)) c.set(0, group_norm_backward(mul(c.dy, reshape(w, pshape)), x, a));
+  if (c.need(1)) c.set(1, reshape(sum_to(mul(c.dy, group_norm(x, a.groups, a.eps)), pshape), {x.dim(1)}));
+  if (c.need(2)) c.set(2, reshape(sum_to(c.dy, pshape), {x.dim(1)}));
 }
 
 void group_norm_backward_ref(const KernelCtx& c) {
@@ -95,11 +139,16 @@ void group_norm_backward_fast(const KernelCtx& c) {
 
 }  // namespace
 
-Tensor group_norm(Tensor x, int groups, float eps) {
+Tensor group_norm(Tensor x, int groups, float eps, Tensor weight, Tensor bias) {
   graph::Graph& g = x.graph();
   if (x.rank() < 2) g.fail("group_norm", "input must be [B, C, ...], got {}", x.shape().str());
   if (groups < 1 || x.dim(1) % groups != 0) g.fail("group_norm", "{} channels do not split into {} groups", x.dim(1), groups);
-  return g.add_node(&group_norm_op, {x}, x.shape(), GroupNormAttrs{groups, eps});
+  if (!weight.valid() && !bias.valid()) return g.add_node(&group_norm_op, {x}, x.shape(), GroupNormAttrs{groups, eps});
+  const Shape c{x.dim(1)};
+  if (!weight.valid() || !bias.valid() || !(weight.shape() == c) || !(bias.shape() == c))
+    g.fail("group_norm", "the affine weight and bias must both be [{}], got {} and {}", x.dim(1),
+           weight.valid() ? weight.shape().str() : "none", bias.valid() ? bias.shape().str() : "none");
+  return g.add_node(&group_norm_op, {x, weight, bias}, x.shape(), GroupNormAttrs{groups, eps});
 }
 
 Tensor group_norm_backward(Tensor dy, Tensor x, const GroupNormAttrs& a) {
@@ -108,13 +157,10 @@ Tensor group_norm_backward(Tensor dy, Tensor x, const GroupNormAttrs& a) {
 }
 
 Tensor group_norm(const graph::Scope& s, Tensor x, int groups, float eps) {
-  auto  guard = s.enter();
-  Tensor xhat = group_norm(x, groups, eps);  // [B, C, ...]
-  Shape  pshape{1, x.dim(1)};
-  for (int i = 2; i < x.rank(); ++i) pshape.push_back(1);
-  const Tensor w = s.param("weight", {x.dim(1)}, graph::ParamInit::constant_(1.0f));
-  const Tensor b = s.param("bias", {x.dim(1)}, graph::ParamInit::constant_(0.0f));
-  return add(mul(xhat, reshape(w, pshape)), reshape(b, pshape));
+  auto         guard = s.enter();
+  const Tensor w     = s.param("weight", {x.dim(1)}, graph::ParamInit::constant_(1.0f));
+  const Tensor b     = s.param("bias", {x.dim(1)}, graph::ParamInit::constant_(0.0f));
+  return group_norm(x, groups, eps, w, b);  // [B, C, ...]
 }
 
 const graph::OpDef group_norm_op          = {"group_norm", group_norm_ref, group_norm_fast, group_norm_rule};

@@ -57,10 +57,22 @@ TEST(GroupNorm, FastMatchesRefGradientsAndSplits) {
              .fd_tol = 5e-3f});
 }
 
-TEST(GroupNorm, MatchesTorchGolden) {
+TEST(GroupNorm, FusedAffineFastMatchesRefGradientsAndSplits) {
+  for (const graph::Shape& xs : {graph::Shape{2, 8, 5}, graph::Shape{2, 8, 3, 4}}) {
+    SCOPED_TRACE(xs.str());
+    check_all({.inputs = {{xs, -2.0f, 3.0f}, {{8}, 0.5f, 1.5f}, {{8}}},
+               .build  = [](const std::vector<Tensor>& x) { return ops::group_norm(x[0], 4, 1e-5f, x[1], x[2]); },
+               .fd_tol = 5e-3f});
+  }
+}
+
+TEST(GroupNorm, MatchesTorchGolden) {  // unfused (xhat * w + b by broadcasting ops) and fused
   check_golden("group_norm_g4", [](auto& x, const nlohmann::json& a) {
     const Tensor xhat = ops::group_norm(x["x"], a["groups"].get<int>());
     return xhat * ops::reshape(x["w"], {1, 8, 1}) + ops::reshape(x["b"], {1, 8, 1});
+  });
+  check_golden("group_norm_g4", [](auto& x, const nlohmann::json& a) {
+    return ops::group_norm(x["x"], a["groups"].get<int>(), 1e-5f, x["w"], x["b"]);
   });
 }
 
