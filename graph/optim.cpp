@@ -22,19 +22,28 @@ AdamW::AdamW(ParamStore& params, const AdamWConfig& cfg) : params_(params), cfg_
     m_.add(e.name, e.shape);
     v_.add(e.name, e.shape);
   }
-  decay_.assign(params_.size(), true);
+  wd_.assign(params_.size(), cfg_.weight_decay);
 }
 
-void AdamW::exclude_from_weight_decay(const std::string& name) {
+void AdamW::set_weight_decay(const std::string& name, double weight_decay) {
   std::size_t i = 0;
   for (const ParamStore::Entry& e : params_) {
     if (e.name == name) {
-      decay_[i] = false;
+      wd_[i] = weight_decay;
       return;
     }
     ++i;
   }
-  fail("AdamW: no parameter named '{}' to exclude from weight decay", name);
+  fail("AdamW: no parameter named '{}' to set the weight decay of", name);
+}
+
+double AdamW::weight_decay(const std::string& name) const {
+  std::size_t i = 0;
+  for (const ParamStore::Entry& e : params_) {
+    if (e.name == name) return wd_[i];
+    ++i;
+  }
+  fail("AdamW: no parameter named '{}'", name);
 }
 
 void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& par, double lr) {
@@ -53,7 +62,7 @@ void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& 
     const std::span<const float> g = grads[i];
     if (static_cast<std::int64_t>(g.size()) != e.value.size())
       fail("AdamW::step: gradient of '{}' has {} values, the parameter {}", e.name, g.size(), e.value.size());
-    const float decay = decay_[i] ? static_cast<float>(1.0 - lr * cfg_.weight_decay) : 1.0f;
+    const float decay = static_cast<float>(1.0 - lr * wd_[i]);  // 1 exactly when wd is 0
     float*      p     = e.value.data();
     float*      m     = m_.at(e.name).value.data();
     float*      v     = v_.at(e.name).value.data();

@@ -31,8 +31,12 @@ class AdamW {
 
   // grads[i] is the gradient of the i-th store entry (store order); lr overrides cfg.lr if >= 0.
   void step(std::span<const std::span<const float>> grads, const Parallel& par, double lr = -1.0);
-  // Parameters that get no weight decay (the transformer's biases and norms).
-  void exclude_from_weight_decay(const std::string& name);
+  // Per-parameter weight decay (PyTorch's param groups): every parameter starts at
+  // cfg.weight_decay; set_weight_decay gives one its own rate, exclude_from_weight_decay sets 0
+  // (the transformer's biases and norms). Errors name an unknown parameter.
+  void   set_weight_decay(const std::string& name, double weight_decay);
+  void   exclude_from_weight_decay(const std::string& name) { set_weight_decay(name, 0.0); }
+  double weight_decay(const std::string& name) const;
 
   std::int64_t       steps() const { return step_; }
   void               set_steps(std::int64_t s) { step_ = s; }
@@ -44,7 +48,7 @@ class AdamW {
   ParamStore&       params_;
   AdamWConfig       cfg_;
   ParamStore        m_, v_;
-  std::vector<bool> decay_;
+  std::vector<double> wd_;  // weight decay per parameter (store order)
   std::int64_t      step_ = 0;
 };
 

@@ -19,6 +19,7 @@ struct TrainOptions {
   std::string   task   = "pusht";
   std::string   regime = "state";
   std::string   config = "cpu";
+  std::string   backbone;  // empty: the config's (presets: unet)
   std::string   dataset;
   std::string   subset;
   std::int64_t  demos = 0;
@@ -37,7 +38,7 @@ struct TrainOptions {
 
 void run_train(const TrainOptions& o) {
   if (o.task != "pusht") fail("--task: only \"pusht\" can be trained so far, got \"{}\"", o.task);
-  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime);
+  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone);
   if (policy.regime != o.regime) fail("--regime {} but the config's policy regime is {}", o.regime, policy.regime);
   train.seed = o.seed;
   if (o.steps > 0) train.steps = o.steps;
@@ -61,7 +62,7 @@ void run_train(const TrainOptions& o) {
     demos = reader.demos();
   }
   const auto data = runtime::load_training_data(o.dataset, demos, policy, o.normalize_on == "all");
-  spdlog::info("training {} policy on {} demos ({} steps of data) from {}", policy.regime, demos.size(), data.rows(),
+  spdlog::info("training {} policy ({} backbone) on {} demos ({} steps of data) from {}", policy.regime, policy.backbone, demos.size(), data.rows(),
                o.dataset);
 
   const auto result = runtime::train_policy(policy, train, data, o.out, o.resume, [](const runtime::TrainProgress& p) {
@@ -82,6 +83,8 @@ RunFn add_train_command(CLI::App& root) {
   auto* cmd = root.add_subcommand("train", "Train a diffusion policy on a loom HDF5 dataset");
   cmd->add_option("--task", opt->task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
   cmd->add_option("--regime", opt->regime, "Observation regime")->check(CLI::IsMember({"state", "image", "privileged"}))->capture_default_str();
+  cmd->add_option("--backbone", opt->backbone, "Denoiser: unet or transformer (default: the config's; presets: unet)")
+      ->check(CLI::IsMember({"unet", "transformer"}));
   cmd->add_option("--config", opt->config, "Preset (cpu, paper) or a JSON file with 'policy' and 'train'")->capture_default_str();
   cmd->add_option("--dataset", opt->dataset, "loom HDF5 dataset (from `loom import`)")->required()->check(CLI::ExistingFile);
   auto* demos = cmd->add_option("--demos", opt->demos, "Train on the first N demonstrations")->check(CLI::Range(1, 1000000));

@@ -13,6 +13,14 @@
 //   embeddings, a shared transformer encoder, flattened as the condition. Modalities marked
 //   absent_at_inference (state, by default) are dropped while training (rate 0.37) and zero at
 //   inference, so the policy needs only images and the agent position at test time.
+//
+// Backbones (the denoiser), chosen in build_denoiser only:
+// - "unet" (default): ConditionalUnet1D, FiLM-conditioned on the flattened condition [B, To*F];
+// - "transformer": DP's TransformerForDiffusion (pusht.md 3.5) with obs_as_cond, as DP's
+//   transformer policies: one condition token per observation step from that step's features
+//   [B, To, F] (state: the 20-D obs, cond_dim 20; image: 66; privileged: the step's fused tokens,
+//   modalities x d_model), after the time token. Its parameters live under "model." (DP's policy
+//   state_dict keys), away from the encoder's, so DP's init and weight-decay groups apply to it alone.
 #pragma once
 
 #include <nlohmann/json.hpp>
@@ -23,6 +31,7 @@
 #include "graph/scope.h"
 #include "models/cond_unet1d.h"
 #include "models/diffusion/noise_scheduler.h"
+#include "models/transformer/transformer_for_diffusion.h"
 
 namespace loom::models {
 
@@ -53,8 +62,22 @@ struct FusionConfig {
   std::vector<ModalityConfig> modalities = {{"image", 0.0, "modality", false}, {"state", 0.37, "modality", true}};
 };
 
+// DP's TransformerForDiffusion arguments (defaults: the low-dim PushT config, pusht.md 3.5).
+struct TransformerBackboneConfig {
+  int   n_layer       = 8;      // decoder layers over the action tokens
+  int   n_head        = 4;      // attention heads; n_emb % n_head == 0
+  int   n_emb         = 256;    // token width (FFN 4 x n_emb)
+  float p_drop_emb    = 0.0f;   // dropout on token + position embeddings (training only)
+  float p_drop_attn   = 0.01f;  // dropout on attention weights, residuals and FFN (training only)
+  bool  causal_attn   = true;   // action t sees actions <= t and condition tokens <= t + 1
+  bool  time_as_cond  = true;   // diffusion step as the first condition token (DP's only PushT form)
+  bool  obs_as_cond   = true;   // one condition token per obs step (DP's only PushT form)
+  int   n_cond_layers = 0;      // 0: the condition MLP (PushT); > 0: encoder layers over the tokens
+};
+
 struct PolicyConfig {
   std::string          regime              = "state";  // state | image | privileged
+  std::string          backbone            = "unet";   // unet | transformer
   int                  horizon             = 16;       // predicted actions per sample (Tp)
   int                  n_obs_steps         = 2;        // observation steps conditioned on (To)
   int                  n_action_steps      = 8;        // actions executed per call (Ta)
@@ -64,28 +87,43 @@ struct PolicyConfig {
   ImageEncoderConfig   image;                          // image and privileged regimes
   FusionConfig         fusion;                         // privileged regime
   CondUnet1dConfig     unet;                           // global_cond_dim() wide condition
+  TransformerBackboneConfig transformer;               // backbone "transformer"
   NoiseSchedulerConfig scheduler;
   std::string          sampler             = "ddpm";   // ddpm | ddim
   int                  num_inference_steps = 100;
 
   bool           uses_images() const { return regime != "state"; }
-  int            global_cond_dim() const;
+  int            global_cond_dim() const;   // observation features of all To steps
+  int            cond_step_dim() const { return global_cond_dim() / n_obs_steps; }  // per step
+  // The backbone "transformer"'s model: action tokens in/out, cond_dim = cond_step_dim().
+  TransformerForDiffusionConfig transformer_model() const;
   nlohmann::json to_json() const;
   // Parses and validates (unknown keys are an error naming them; `what` names the source).
   static PolicyConfig from_json(const nlohmann::json& j, const std::string& what);
 };
 
 // Named presets: "paper" (DP's low-dim PushT U-Net: 256/512/1024, step embedding 256) and "cpu"
-// (64/128/256, embedding 128: the PyTorch peer's small U-Net, sized for a 2-core machine).
-PolicyConfig policy_preset(const std::string& name, const std::string& regime);
+// (64/128/256, embedding 128: the PyTorch peer's small U-Net, sized for a 2-core machine). With
+// backbone "transformer": "paper" is pusht.md 3.5 exactly for state (8,965,122 denoiser
+// parameters) and DP's generic hybrid-image transformer for image/privileged (attention dropout
+// 0.3; horizon and crop stay PushT's 16 and 84); "cpu" is 4 layers of width 128 (a deviation,
+// sized for a 2-core machine; heads and dropout as "paper").
+PolicyConfig policy_preset(const std::string& name, const std::string& regime, const std::string& backbone = "unet");
 
-// The denoiser's graph at a fixed batch: eps_hat = unet(noisy [B, Tp, A], t [B], cond [B, D]).
-// Without `cond` given, the condition is a graph input (inference: the observation encoder runs
-// once per call in its own program); training passes the encoder's output.
+// The denoiser's graph at a fixed batch: eps_hat = backbone(noisy [B, Tp, A], t [B], cond [B, D]),
+// cond step-major (D = To x F). Without `cond` given, the condition is a graph input (inference:
+// the observation encoder runs once per call in its own program); training passes the encoder's
+// output and sets `training`, which records the transformer's dropout, fed by `dropout_seed`
+// (ops/dropout.h; invalid when the graph has no dropout).
 struct DenoiserGraph {
   graph::Tensor noisy, timestep, cond, eps_hat;
+  graph::Tensor dropout_seed;  // [4] training graphs of a transformer with dropout
 };
 DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch,
-                             graph::Tensor cond = {});
+                             graph::Tensor cond = {}, bool training = false);
+
+// The parameter-name prefix of the denoiser's parameters ("" for the U-Net, whose names are
+// DP's ConditionalUnet1D keys at the root; "model" for the transformer).
+std::string denoiser_prefix(const PolicyConfig& cfg);
 
 }  // namespace loom::models

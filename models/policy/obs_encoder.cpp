@@ -88,6 +88,10 @@ Tensor fusion_condition(graph::Graph& g, ObsEncoderGraph& enc, const PolicyConfi
   }
   Tensor x = ops::concat(tokens, 1);                                                           // [B, M*To, d]
   x        = fusion_encoder(s / "encoder", x, fc);                                             // [B, M*To, d]
+  if (c.backbone == "transformer") {
+    // One condition token per step: step s gathers its M modality tokens (step-major).
+    x = ops::transpose(ops::reshape(x, {batch, m, to, d}), {0, 2, 1, 3});                      // [B, To, M, d]
+  }
   return ops::reshape(x, {batch, m * to * d});                                                 // [B, M*To*d]
 }
 

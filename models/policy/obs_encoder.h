@@ -46,7 +46,9 @@ std::vector<KeepMaskSpec> keep_masks(const PolicyConfig& cfg);
 
 struct ObsEncoderGraph {
   std::map<std::string, graph::Tensor> inputs;  // "obs.<field>" and "keep.<modality>"
-  graph::Tensor                        cond;    // [B, global_cond_dim]
+  // [B, global_cond_dim]; step-major ([B, To, F] flattened) for the state and image regimes, and
+  // for the privileged one with the transformer backbone (the U-Net's is modality-major).
+  graph::Tensor                        cond;
 };
 
 // Records the encoder for `batch` samples. The state regime's condition is the flattened state.

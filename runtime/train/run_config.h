@@ -14,8 +14,12 @@
 namespace loom::runtime {
 
 // "cpu" / "paper" presets, or a JSON file {"policy": {...}, "train": {...}} (e.g. a run's
-// config.json). Errors name the file and field.
-std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime);
+// config.json). Errors name the file and field. `backbone` ("unet" | "transformer") picks the
+// presets' denoiser and its optimizer (the transformer: DP's AdamW betas (0.9, 0.95), weight decay
+// 0.1 on Linear/attention weights, 1000 warm-up steps, pusht.md 3.5); empty = "unet". A file
+// carries its own backbone; a different non-empty `backbone` is an error naming both.
+std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime,
+                                                                  const std::string& backbone = "");
 
 // The named demos of a dataset as the policy's training data (images when its regime reads them).
 // With normalize_on_all, the normalizers are fitted on every demo of the dataset, as DP fits them

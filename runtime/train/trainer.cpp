@@ -25,6 +25,7 @@ nlohmann::json TrainConfig::to_json() const {
   return {{"batch_size", batch_size},     {"steps", steps},
           {"lr", lr},                     {"beta1", beta1},
           {"beta2", beta2},               {"weight_decay", weight_decay},
+          {"obs_encoder_weight_decay", obs_encoder_weight_decay},
           {"warmup_steps", warmup_steps}, {"ema", ema},
           {"checkpoint_every", checkpoint_every}, {"log_every", log_every},
           {"seed", seed}, {"eval", eval.to_json()}};
@@ -41,6 +42,7 @@ TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& w
       else if (k == "beta1") c.beta1 = v.get<double>();
       else if (k == "beta2") c.beta2 = v.get<double>();
       else if (k == "weight_decay") c.weight_decay = v.get<double>();
+      else if (k == "obs_encoder_weight_decay") c.obs_encoder_weight_decay = v.get<double>();
       else if (k == "warmup_steps") c.warmup_steps = v.get<std::int64_t>();
       else if (k == "ema") c.ema = v.get<bool>();
       else if (k == "checkpoint_every") c.checkpoint_every = v.get<std::int64_t>();
@@ -55,6 +57,8 @@ TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& w
   if (c.batch_size < 1) fail("{}: field 'batch_size' must be >= 1", what);
   if (c.steps < 1) fail("{}: field 'steps' must be >= 1", what);
   if (!(c.lr > 0)) fail("{}: field 'lr' must be > 0", what);
+  if (!(c.weight_decay >= 0) || !(c.obs_encoder_weight_decay >= 0))
+    fail("{}: fields 'weight_decay' and 'obs_encoder_weight_decay' must be >= 0", what);
   if (c.warmup_steps < 0) fail("{}: field 'warmup_steps' must be >= 0", what);
   if (c.checkpoint_every < 1 || c.log_every < 1) fail("{}: 'checkpoint_every' and 'log_every' must be >= 1", what);
   return c;
@@ -116,6 +120,20 @@ FieldNormalizers PolicyNormalizers::fields() const {
   return f;
 }
 
+std::vector<std::pair<std::string, double>> weight_decay_groups(graph::Graph& g, const models::PolicyConfig& policy,
+                                                                const TrainConfig& train) {
+  std::vector<std::pair<std::string, double>> out;
+  const std::string prefix = models::denoiser_prefix(policy) + ".";
+  for (const graph::Tensor& p : g.params()) {
+    const std::string& name = p.node().name;
+    double             wd   = train.weight_decay;
+    if (policy.backbone == "transformer")
+      wd = name.rfind(prefix, 0) != 0 ? train.obs_encoder_weight_decay : p.rank() == 2 ? train.weight_decay : 0.0;
+    out.emplace_back(name, wd);
+  }
+  return out;
+}
+
 namespace {
 
 // The permutation of window indices for one epoch (Fisher-Yates on a seeded stream).
@@ -172,7 +190,7 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   const std::int64_t   b = tc.batch_size;
   graph::Graph         g;
   const auto           enc    = models::build_obs_encoder(g, policy, b);
-  const auto           den    = models::build_denoiser(g, policy, b, enc.cond);
+  const auto           den    = models::build_denoiser(g, policy, b, enc.cond, /*training=*/true);
   const ObsFeeder      feeder(policy, enc, norm.fields());
   const ObsRows        obs_src = data.obs_rows();
   const graph::Tensor  target = g.input("target_noise", {b, policy.horizon, policy.action_dim});
@@ -185,6 +203,7 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
   outs.insert(outs.end(), grads.begin(), grads.end());
   graph::Program prog(g, outs, ps, {.workers = threads});
   graph::AdamW   opt(ps, {.lr = tc.lr, .beta1 = tc.beta1, .beta2 = tc.beta2, .weight_decay = tc.weight_decay});
+  for (const auto& [name, wd] : weight_decay_groups(g, policy, tc)) opt.set_weight_decay(name, wd);
   graph::Ema     ema(ps);
 
   const nlohmann::json run_config = {{"policy", policy.to_json()}, {"train", tc.to_json()},
@@ -197,7 +216,10 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
     graph::Checkpoint ck{.params = &ps, .opt = &opt, .ema = tc.ema ? &ema : nullptr};
     load_checkpoint(ckpt_path, ck);
     const auto saved = nlohmann::json::parse(ck.config);
-    if (saved.at("policy") != run_config.at("policy") || saved.at("train") != run_config.at("train") ||
+    // Compared after a parse, so a checkpoint written before a config field existed (its default) resumes.
+    const auto what = ckpt_path.string();
+    if (models::PolicyConfig::from_json(saved.at("policy"), what).to_json() != run_config.at("policy") ||
+        TrainConfig::from_json(saved.at("train"), what).to_json() != run_config.at("train") ||
         saved.at("normalizer") != run_config.at("normalizer"))
       fail("{}: its policy/train config or normalizer differs from this run's; resume needs the same config and data",
            ckpt_path.string());
@@ -252,6 +274,9 @@ TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& 
     // Crops and modality dropout from their own stream, so adding a regime leaves the others' draws alone.
     graph::Rng obs_rng = graph::Rng(tc.seed).split("obs").split(static_cast<std::uint64_t>(step));
     feeder.fill(prog, obs_src, obs_rows, /*training=*/true, &obs_rng);
+    if (den.dropout_seed.valid())  // the transformer's dropout masks, a stream of their own
+      ops::set_dropout_seed(prog.input(den.dropout_seed),
+                            graph::Rng(tc.seed).split("dropout").split(static_cast<std::uint64_t>(step)).next_u64());
     for (float& v : noise) v = rng.normal();
     sched.add_noise(x0, noise, t, prog.input(den.noisy));
     std::copy(noise.begin(), noise.end(), prog.input(target).begin());

@@ -12,6 +12,7 @@
 #include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "envs/dataset/episode.h"
@@ -29,7 +30,8 @@ struct TrainConfig {
   double        lr               = 1e-4;
   double        beta1            = 0.95;
   double        beta2            = 0.999;
-  double        weight_decay     = 1e-6;
+  double        weight_decay     = 1e-6;     // unet: every parameter; transformer: its Linear/attention weights
+  double        obs_encoder_weight_decay = 1e-6;  // transformer backbone: the observation encoder's (DP hybrid)
   std::int64_t  warmup_steps     = 500;
   bool          ema              = true;
   std::int64_t  checkpoint_every = 1000;     // steps; the last step always checkpoints
@@ -91,6 +93,14 @@ struct TrainResult {
   double       last_loss = 0.0;
   std::filesystem::path checkpoint;
 };
+
+// DP's AdamW parameter groups: the weight decay of every parameter of the training graph, by name.
+// unet: weight_decay on all of them (DP's U-Net policies decay every parameter, encoder included);
+// transformer: weight_decay on the denoiser's Linear and attention weights (its rank-2 parameters
+// under "model."), 0 on its biases, LayerNorms and position embeddings (TransformerForDiffusion.
+// get_optim_groups), obs_encoder_weight_decay on the observation encoder (DP's hybrid policy).
+std::vector<std::pair<std::string, double>> weight_decay_groups(graph::Graph& g, const models::PolicyConfig& policy,
+                                                                const TrainConfig& train);
 
 // Trains into run_dir (checkpoint.safetensors, metrics.jsonl, config.json; with eval.every > 0
 // also checkpoints/step_<N>.safetensors, best.safetensors, best.json: runtime/train/periodic_eval.h).
