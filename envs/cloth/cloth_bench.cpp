@@ -1,8 +1,13 @@
 // ClothFold benchmark and stress program (not a test): env steps/s on one core, the share of
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
-//                    [--seed N] [--precond ldlt|jacobi] [--method euler|bdf] [--substeps K] [--lsetup L]
+//                    [--seed N] [--first E] [--precond ldlt|jacobi] [--method euler|bdf] [--substeps K]
+//                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
+//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--reuse 0|1]
+//                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
+// Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 #include <chrono>
+#include <cmath>
 #include <ctime>
 #include <limits>
 #include <cstdio>
@@ -25,8 +30,11 @@ int main(int argc, char** argv) {
   double rtol = -1, atolx = -1, atolv = -1;
   int    maxord = -1, substeps = -1, lsetup = -1;
   std::string method = "bdf";
-  double friction = -1, nlcoef = -1;
-  int newton = -1, linearized = -1;
+  double friction = -1, nlcoef = -1, smooth = -1, feps = -1;
+  double dgmax = -1;
+  int    reuse = -1, first = 0;
+  double stick = -1;
+  int newton = -1, linearized = -1, trace = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
     if (k == "--resolution") resolution = v;
@@ -46,6 +54,13 @@ int main(int argc, char** argv) {
     else if (k == "--newton") newton = std::atoi(v.c_str());
     else if (k == "--linearized") linearized = std::atoi(v.c_str());
     else if (k == "--nlcoef") nlcoef = std::atof(v.c_str());
+    else if (k == "--trace") trace = std::atoi(v.c_str());
+    else if (k == "--smooth") smooth = std::atof(v.c_str());
+    else if (k == "--feps") feps = std::atof(v.c_str());
+    else if (k == "--dgmax") dgmax = std::atof(v.c_str());
+    else if (k == "--reuse") reuse = std::atoi(v.c_str());
+    else if (k == "--first") first = std::atoi(v.c_str());
+    else if (k == "--stick") stick = std::atof(v.c_str());
     else {
       std::fprintf(stderr, "unknown flag %s\n", k.c_str());
       return 2;
@@ -63,6 +78,11 @@ int main(int argc, char** argv) {
     if (lsetup > 0) cfg.integrator.lsetup_every = lsetup;
     if (friction >= 0) cfg.physics.ground_friction = cfg.physics.self_friction = friction;
     if (newton > 0) cfg.integrator.max_newton = newton;
+    if (smooth >= 0) cfg.physics.contact_smooth = smooth;
+    if (feps > 0) cfg.physics.friction_vel_eps = feps;
+    if (dgmax > 0) cfg.integrator.dgamma_max = dgmax;
+    if (reuse >= 0) cfg.integrator.reuse_step = reuse != 0;
+    if (stick >= 0) cfg.physics.ground_stick_k = stick;
     if (linearized >= 0) cfg.integrator.linearized = linearized != 0;
     if (nlcoef > 0) cfg.integrator.nl_coef = nlcoef;
     Batch<ClothFold> batch(cfg, 1);
@@ -72,11 +92,13 @@ int main(int argc, char** argv) {
     std::uniform_real_distribution<float> u(-1.0f, 1.0f);
     std::vector<float> a(8);
     ClothFoldExpert    expert;
-    long   total_steps = 0, failed = 0, particles = 0;
+    long   total_steps = 0, failed = 0, particles = 0, non_finite_outputs = 0;
     double step_cpu = 0.0, step_seconds = 0.0, reset_seconds = 0.0, final_perf = 0.0;
-    for (int e = 0; e < episodes; ++e) {
+    IntegratorStats sum;  // solver work of the steps (not the resets), summed over episodes
+    for (int e = first; e < first + episodes; ++e) {
       auto t0 = std::chrono::steady_clock::now();
       env.reset(seed * 1000003ull + static_cast<std::uint64_t>(e), slot);
+      const IntegratorStats ep0 = env.integrator_stats();
       reset_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       particles += env.dimx() * env.dimy();
       expert.reset(env);
@@ -90,30 +112,72 @@ int main(int argc, char** argv) {
           else x = 0.0f;
         }
         if (policy == "extreme" && (rng() % 50) == 0) a[rng() % 8] = std::numeric_limits<float>::quiet_NaN();
+        const IntegratorStats before = env.integrator_stats();
         const StepOutcome out = env.step(a, slot);
+        if (trace) {
+          const IntegratorStats& af = env.integrator_stats();
+          const FoldGroups      g  = fold_groups(env.dimx(), env.dimy());
+          const Eigen::VectorXd xs = env.positions(), x0 = env.initial_positions();
+          double gd = 0, fd = 0;
+          for (std::size_t i = 0; i < g.a.size(); ++i) {
+            gd += (xs.segment<3>(3 * g.a[i]) - xs.segment<3>(3 * g.b[i])).norm();
+            fd += (xs.segment<3>(3 * g.b[i]) - x0.segment<3>(3 * g.b[i])).norm();
+          }
+          std::printf("group %.4f fix %.4f ", gd / g.a.size(), fd / g.a.size());
+          std::printf("t %d perf %.3f pk %.3f,%.3f,%.3f %.3f,%.3f,%.3f held %d %d phase %d steps %ld newton %ld krylov %ld cfail %ld efail %ld reinit %ld psetup %ld | %s\n", t,
+                      batch.buffers().field<float>("normalized_performance")[0], env.pickers()[0].x(), env.pickers()[0].y(),
+                      env.pickers()[0].z(), env.pickers()[1].x(), env.pickers()[1].y(), env.pickers()[1].z(), env.held()[0],
+                      env.held()[1], expert.phase(), af.steps - before.steps, af.newton_iters - before.newton_iters,
+                      af.krylov_iters - before.krylov_iters, af.conv_fails - before.conv_fails,
+                      af.err_fails - before.err_fails, af.reinits - before.reinits, af.prec_setups - before.prec_setups,
+                      env.integrator_diag().c_str());
+        }
         failed += out.failed ? 1 : 0;
+        for (const char* f : {"key_point", "normalized_performance", "reward"})
+          for (float x : batch.buffers().field<float>(f)) non_finite_outputs += std::isfinite(x) ? 0 : 1;
         if (out.failed) std::fprintf(stderr, "episode %d step %d failed: %s\n", e, t, env.last_failure().c_str());
         if (out.failed && policy == "expert") expert.reset(env);
         ++total_steps;
       }
       step_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      {  // a failure may have rebuilt the integrator (new cloth size): then count from zero
+        const IntegratorStats& ep1 = env.integrator_stats();
+        const bool same = ep1.steps >= ep0.steps;
+        sum.steps += ep1.steps - (same ? ep0.steps : 0);
+        sum.newton_iters += ep1.newton_iters - (same ? ep0.newton_iters : 0);
+        sum.krylov_iters += ep1.krylov_iters - (same ? ep0.krylov_iters : 0);
+        sum.prec_setups += ep1.prec_setups - (same ? ep0.prec_setups : 0);
+        sum.conv_fails += ep1.conv_fails - (same ? ep0.conv_fails : 0);
+        sum.err_fails += ep1.err_fails - (same ? ep0.err_fails : 0);
+        sum.reinits += ep1.reinits - (same ? ep0.reinits : 0);
+        sum.cvode_seconds += ep1.cvode_seconds - (same ? ep0.cvode_seconds : 0);
+        sum.rhs_seconds += ep1.rhs_seconds - (same ? ep0.rhs_seconds : 0);
+        sum.psetup_seconds += ep1.psetup_seconds - (same ? ep0.psetup_seconds : 0);
+        sum.psolve_seconds += ep1.psolve_seconds - (same ? ep0.psolve_seconds : 0);
+      }
       step_cpu += static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
       const float fp = batch.buffers().field<float>("normalized_performance")[0];
       final_perf += fp;
-      if (policy == "expert") std::printf("episode %d: %dx%d final normalized performance %.4f\n", e, env.dimx(), env.dimy(), fp);
+      std::uint64_t fails = 0;
+      for (auto c : env.failure_counts()) fails += c;
+      std::printf("episode %d: %dx%d final normalized performance %.4f  (failures so far %llu, %.1f CPU-s so far)\n", e,
+                  env.dimx(), env.dimy(), fp, static_cast<unsigned long long>(fails), step_cpu);
+      std::fflush(stdout);
     }
-    const IntegratorStats& st = env.integrator_stats();
+    const IntegratorStats& st = sum;
     std::printf("resolution %s  policy %s  episodes %d x %d steps  mean particles %.0f\n", resolution.c_str(),
                 policy.c_str(), episodes, steps, static_cast<double>(particles) / episodes);
     std::printf("env steps/s (one core): %.2f per CPU-second, %.2f per wall-second (reset %.3f s/episode)\n",
                 total_steps / step_cpu, total_steps / step_seconds, reset_seconds / episodes);
+    std::printf("non-finite output values %ld\n", non_finite_outputs);
     std::printf("failed steps %ld  by reason: integrator %llu non_finite %llu runaway %llu\n", failed,
                 (unsigned long long)env.failure_counts()[1], (unsigned long long)env.failure_counts()[2],
                 (unsigned long long)env.failure_counts()[3]);
-    std::printf("last env's solver (since its last rebuild): CVODE steps %ld, Newton %ld, Krylov %ld, "
+    std::printf("solver work of all steps: CVODE steps %ld (%.2f per frame), Newton %ld, Krylov %ld, "
                 "prec setups %ld, reinits %ld, conv fails %ld, err fails %ld, retries %ld; solver %.2f s (rhs %.2f, psetup %.2f, psolve %.2f)\n",
-                st.steps, st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
+                st.steps, static_cast<double>(st.steps) / (static_cast<double>(total_steps) * cfg.action_repeat), st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
+    std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
     std::printf("mean final normalized performance %.4f\n", final_perf / episodes);
   } catch (const loom::Error& e) {
     std::fprintf(stderr, "error: %s\n", e.what());

@@ -134,6 +134,7 @@ void ClothFold::reset_to(int dimx, int dimy, const Eigen::VectorXd& x0, const Sl
   y.head(3 * n)        = x0;
   y.tail(3 * n).setZero();
   model_->set_kinematic({});
+  model_->clear_friction_anchors();
   held_ = {-1, -1};
 
   // Picker reset centre: midpoint of particles 0 and dimx*(dimy-1) (the column-0 edge), y = 0.1;
@@ -234,9 +235,10 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
   return changed;
 }
 
-// Stage 2: self-collision candidates for this frame (margin: half the contact distance).
+// Stage 2: self-collision candidates (margin: half the contact distance) and ground friction
+// anchors for this frame.
 void ClothFold::stage_contacts() {
-  model_->build_self_pairs(positions(), 0.5 * model_->self_distance());
+  model_->begin_frame(positions());
 }
 
 // Stage 3: one frame of implicit integration.

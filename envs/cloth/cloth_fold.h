@@ -96,6 +96,7 @@ class ClothFold {
   std::span<const std::uint64_t>        failure_counts() const { return failure_counts_; }
   const std::string&                    last_failure() const { return last_failure_; }
   const IntegratorStats&                integrator_stats() { return integ_->stats(); }
+  std::string                           integrator_diag() { return integ_->diagnose(); }
   double                                performance() const;
   // Renders the current cloth and pickers from the config's camera into rgb [size, size, 3].
   void render(int size, std::span<std::uint8_t> rgb) const;

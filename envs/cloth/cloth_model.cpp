@@ -15,6 +15,27 @@ Vec3 at(Eigen::Ref<const Eigen::VectorXd> v, std::int64_t p) { return v.segment<
 
 }  // namespace
 
+ContactForce contact_force(const ClothPhysics& ph, double pen, double vsep) {
+  if (pen <= 0.0) return {};
+  const double dl = ph.contact_smooth;
+  double       phi, dphi, s, ds;
+  if (pen < dl) {
+    const double u = pen / dl;
+    phi  = ph.contact_kappa * pen * u * 0.5;
+    dphi = ph.contact_kappa * u;
+    s    = u * u * (3.0 - 2.0 * u);
+    ds   = 6.0 * u * (1.0 - u) / dl;
+  } else {
+    phi  = ph.contact_kappa * (pen - 0.5 * dl);
+    dphi = ph.contact_kappa;
+    s    = 1.0;
+    ds   = 0.0;
+  }
+  const double f = phi - ph.contact_damping * s * vsep;
+  if (f <= 0.0) return {};
+  return {.f = f, .df_dpen = dphi - ph.contact_damping * ds * vsep, .df_dvsep = -ph.contact_damping * s};
+}
+
 double max_abs(Eigen::Ref<const Eigen::VectorXd> v) {
   double m = 0.0;
   for (Eigen::Index i = 0; i < v.size(); ++i) m = std::max(m, std::abs(v[i]));
@@ -30,6 +51,8 @@ ClothModel::ClothModel(int dimx, int dimy, double spacing, const ClothPhysics& p
   // from its corners, so the contact distance must exceed that.
   self_distance_ = std::max(phys.self_distance, 0.8 * spacing);
   is_kin_.assign(static_cast<std::size_t>(num_particles()), 0);
+  anchor_.assign(static_cast<std::size_t>(num_particles()), Eigen::Vector2d::Zero());
+  anchored_.assign(static_cast<std::size_t>(num_particles()), 0);
 
   // SoftGym's CreateSpringGrid connectivity; rest length = initial distance on the flat grid.
   auto add = [&](int r0, int c0, int r1, int c1, SpringKind kind) {
@@ -124,6 +147,51 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
   }
 }
 
+void ClothModel::clear_friction_anchors() { std::fill(anchored_.begin(), anchored_.end(), 0); }
+
+void ClothModel::update_friction_anchors(Eigen::Ref<const Eigen::VectorXd> x) {
+  const ClothPhysics& ph = phys_;
+  if (ph.ground_stick_k <= 0.0) return;
+  for (int p = 0; p < num_particles(); ++p) {
+    const auto   u   = static_cast<std::size_t>(p);
+    const double pen = ph.ground_offset - x[3 * p + 1];
+    if (pen <= 0.0) {
+      anchored_[u] = 0;
+      continue;
+    }
+    const Eigen::Vector2d xz(x[3 * p], x[3 * p + 2]);
+    if (!anchored_[u]) {
+      anchor_[u]   = xz;
+      anchored_[u] = 1;
+      continue;
+    }
+    const Eigen::Vector2d d   = xz - anchor_[u];
+    const double          lim = ph.ground_friction * contact_force(ph, pen, 0.0).f / ph.ground_stick_k;
+    const double          dn  = d.norm();
+    if (dn > lim) anchor_[u] = xz - d * (lim / dn);
+  }
+}
+
+namespace {
+
+// Ground friction of an anchored particle (per unit mass, xz): the trial force of the anchor spring
+// and its critical dashpot, saturated smoothly at mu fn: F = T mu fn / (|T|^4 + (mu fn)^4)^(1/4).
+// Returns F and the secant factor F / T (in (0, 1]) the preconditioner scales k_t and c_t by.
+struct StickForce {
+  Eigen::Vector2d f;
+  double          sat;
+};
+StickForce stick_force(const ClothPhysics& ph, const Eigen::Vector2d& d, const Eigen::Vector2d& vt, double fn) {
+  const double          ct    = 2.0 * std::sqrt(ph.ground_stick_k);
+  const Eigen::Vector2d trial = -(ph.ground_stick_k * d + ct * vt);
+  const double          m     = ph.ground_friction * fn, t2 = trial.squaredNorm();
+  if (m <= 0.0) return {Eigen::Vector2d::Zero(), 0.0};
+  const double sat = m / std::sqrt(std::sqrt(t2 * t2 + m * m * m * m));
+  return {sat * trial, sat};
+}
+
+}  // namespace
+
 void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<Eigen::VectorXd> ydot) const {
   const std::int64_t n  = num_particles();
   const auto         x  = y.head(3 * n);
@@ -151,10 +219,17 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
   for (std::int64_t p = 0; p < n; ++p) {  // ground
     const double pen = ph.ground_offset - x[3 * p + 1];
     if (pen <= 0.0) continue;
-    const double fn = std::max(0.0, ph.contact_kappa * pen - ph.contact_damping * v[3 * p + 1]);
+    const double fn = contact_force(ph, pen, v[3 * p + 1]).f;
     const double vx = v[3 * p], vz = v[3 * p + 2];
-    const double s  = std::sqrt(vx * vx + vz * vz + ph.friction_vel_eps * ph.friction_vel_eps);
     a[3 * p + 1] += fn;
+    if (anchored_[static_cast<std::size_t>(p)] && ph.ground_stick_k > 0.0) {
+      const Eigen::Vector2d d = Eigen::Vector2d(x[3 * p], x[3 * p + 2]) - anchor_[static_cast<std::size_t>(p)];
+      const StickForce      sf = stick_force(ph, d, Eigen::Vector2d(vx, vz), fn);
+      a[3 * p] += sf.f.x();
+      a[3 * p + 2] += sf.f.y();
+      continue;
+    }
+    const double s = std::sqrt(vx * vx + vz * vz + ph.friction_vel_eps * ph.friction_vel_eps);
     a[3 * p] -= ph.ground_friction * fn * vx / s;
     a[3 * p + 2] -= ph.ground_friction * fn * vz / s;
   }
@@ -169,7 +244,7 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
       if (r2 >= reach * reach || r2 < 1e-24) continue;
       const double r  = std::sqrt(r2);
       const Vec3   nr = d / r;
-      const double fn = std::max(0.0, ph.contact_kappa * (reach - r) - ph.contact_damping * (at(v, p) - sp.vel).dot(nr));
+      const double fn = contact_force(ph, reach - r, (at(v, p) - sp.vel).dot(nr)).f;
       a.segment<3>(3 * p) += fn * nr;
     }
   }
@@ -183,7 +258,7 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
     const Vec3   nr   = d / r;
     const Vec3   vrel = at(v, p) - at(v, q);
     const double vn   = vrel.dot(nr);
-    const double fn   = std::max(0.0, ph.contact_kappa * (ds - r) - ph.contact_damping * vn);
+    const double fn   = contact_force(ph, ds - r, vn).f;
     const Vec3   vt   = vrel - vn * nr;
     const Vec3   f    = fn * nr - ph.self_friction * fn / std::sqrt(vt.squaredNorm() + eps2) * vt;
     a.segment<3>(3 * p) += f;
@@ -224,11 +299,22 @@ void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, 
     const double pen = ph.ground_offset - x[3 * p + 1];
     if (pen <= 0.0) continue;
     const auto   u  = static_cast<std::size_t>(p);
-    const double fn = std::max(0.0, ph.contact_kappa * pen - ph.contact_damping * v[3 * p + 1]);
+    const ContactForce cf = contact_force(ph, pen, v[3 * p + 1]);
+    const double       fn = cf.f;
     const double s  = std::sqrt(v[3 * p] * v[3 * p] + v[3 * p + 2] * v[3 * p + 2] +
                                 ph.friction_vel_eps * ph.friction_vel_eps);
-    out.kd[u](1, 1) += ph.contact_kappa;
-    out.cd[u](1, 1) += ph.contact_damping;
+    out.kd[u](1, 1) += std::max(0.0, cf.df_dpen);
+    out.cd[u](1, 1) -= cf.df_dvsep;
+    if (anchored_[u] && ph.ground_stick_k > 0.0) {
+      const Eigen::Vector2d d  = Eigen::Vector2d(x[3 * p], x[3 * p + 2]) - anchor_[u];
+      const StickForce      sf = stick_force(ph, d, Eigen::Vector2d(v[3 * p], v[3 * p + 2]), fn);
+      const double          kt = sf.sat * ph.ground_stick_k, ct = sf.sat * 2.0 * std::sqrt(ph.ground_stick_k);
+      out.kd[u](0, 0) += kt;
+      out.kd[u](2, 2) += kt;
+      out.cd[u](0, 0) += ct;
+      out.cd[u](2, 2) += ct;
+      continue;
+    }
     out.cd[u](0, 0) += ph.ground_friction * fn / s;
     out.cd[u](2, 2) += ph.ground_friction * fn / s;
   }
@@ -240,11 +326,13 @@ void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, 
       const Vec3   d  = at(x, p) - c;
       const double r2 = d.squaredNorm();
       if (r2 >= reach * reach || r2 < 1e-24) continue;
-      const Vec3 nr  = d / std::sqrt(r2);
-      const auto u   = static_cast<std::size_t>(p);
+      const double r   = std::sqrt(r2);
+      const Vec3   nr  = d / r;
+      const auto   u   = static_cast<std::size_t>(p);
+      const ContactForce    cf = contact_force(ph, reach - r, (at(v, p) - sp.vel).dot(nr));
       const Eigen::Matrix3d nn = nr * nr.transpose();
-      out.kd[u] += ph.contact_kappa * nn;
-      out.cd[u] += ph.contact_damping * nn;
+      out.kd[u] += std::max(0.0, cf.df_dpen) * nn;
+      out.cd[u] -= cf.df_dvsep * nn;
     }
   }
   const double ds = self_distance_, eps2 = ph.friction_vel_eps * ph.friction_vel_eps;
@@ -256,11 +344,11 @@ void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, 
     const Vec3   nr   = d / r;
     const Vec3   vrel = at(v, p) - at(v, q);
     const double vn   = vrel.dot(nr);
-    const double fn   = std::max(0.0, ph.contact_kappa * (ds - r) - ph.contact_damping * vn);
-    const double fr   = ph.self_friction * fn / std::sqrt((vrel - vn * nr).squaredNorm() + eps2);
+    const ContactForce cf = contact_force(ph, ds - r, vn);
+    const double fr   = ph.self_friction * cf.f / std::sqrt((vrel - vn * nr).squaredNorm() + eps2);
     const Eigen::Matrix3d nn = nr * nr.transpose();
-    const Eigen::Matrix3d kb = ph.contact_kappa * nn;
-    const Eigen::Matrix3d cb = ph.contact_damping * nn + fr * (Eigen::Matrix3d::Identity() - nn);
+    const Eigen::Matrix3d kb = std::max(0.0, cf.df_dpen) * nn;
+    const Eigen::Matrix3d cb = -cf.df_dvsep * nn + fr * (Eigen::Matrix3d::Identity() - nn);
     // lumped: each side sees the pair as a spring to a fixed point (the preconditioner's pattern
     // stays that of the spring grid)
     for (std::int32_t i : {p, q}) {

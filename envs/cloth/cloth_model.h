@@ -35,9 +35,15 @@ struct ClothPhysics {
   double ground_offset    = 0.005;    // m, FleX collisionDistance: particles rest at y = 0.005
   double contact_kappa    = 1e5;      // 1/s^2, penalty stiffness per unit mass (sinks g/kappa = 0.1 mm)
   double contact_damping  = 300.0;    // 1/s, penalty dashpot per unit mass (~critical at kappa)
+  double contact_smooth   = 1e-3;     // m: the penalty rises quadratically and the dashpot smoothly
+                                      // over this depth, so contact forces are C1 (no jump on touch)
   double ground_friction  = 0.75;     // FleX dynamicFriction
+  double ground_stick_k   = 0.0;      // 1/s^2 per unit mass (1e5 tried): spring to a per-frame anchor, so
+                                      // friction holds a cloth still below mu fn (0: viscous-regularized
+                                      // Coulomb only, which lets the fixed half creep while pulled)
   double self_friction    = 1.0;      // FleX particleFriction
-  double friction_vel_eps = 0.01;     // m/s, regularization of Coulomb friction below this slip speed
+  double friction_vel_eps = 0.03;     // m/s, regularization of Coulomb friction below this slip speed
+                                      // (0.01 made Newton fail on cloth dragged over cloth/ground)
   double self_distance    = 0.01125;  // m, FleX particle interaction radius; raised to 0.8*spacing
   double picker_radius    = 0.05;     // m, picker sphere
   double picker_contact   = 0.005;    // m, FleX collisionDistance for particle-shape contact
@@ -68,6 +74,16 @@ struct JacobianPieces {
   // per particle diagonal extras (contacts, drag): K_d, C_d (3x3, per unit mass)
   std::vector<Eigen::Matrix3d> kd, cd;
 };
+
+// Normal contact force per unit mass at penetration `pen` (m) and separating speed `vsep` (m/s):
+// f = phi(pen) - c s(pen) vsep, clamped at 0, where phi is kappa * pen^2 / (2 delta) up to the
+// smoothing depth delta and kappa (pen - delta / 2) beyond (C1), and s a smoothstep from 0 to 1 over
+// delta. A Kelvin-Voigt law (kappa pen - c vsep) jumps by c |vsep| when a particle touches, which
+// made CVODE take 20-60 us steps on a cloth dragged over the ground (envs/cloth/README.md).
+struct ContactForce {
+  double f = 0.0, df_dpen = 0.0, df_dvsep = 0.0;
+};
+ContactForce contact_force(const ClothPhysics& ph, double pen, double vsep);
 
 // max_i |v_i| by a plain loop (Eigen's vectorized maxCoeff trips a GCC 12 -Wmaybe-uninitialized
 // false positive under -march=native).
@@ -101,6 +117,19 @@ class ClothModel {
   // Self-collision candidates for this frame: pairs closer than self_distance + margin now and
   // not neighbours in the rest pose (FleX's self-collide filter). Rebuilt once per frame.
   void build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double margin);
+
+  // Ground friction anchors (ground_stick_k > 0): at each frame start a particle in ground contact
+  // keeps its anchor, dragged along so it is never farther than the slip limit mu phi(pen) / k_t
+  // (the frame's slip is plastic); one that just touched gets an anchor at its position; one that
+  // left loses it. Within the frame the anchors are constant, so the forces stay smooth.
+  void update_friction_anchors(Eigen::Ref<const Eigen::VectorXd> x);
+  void clear_friction_anchors();
+
+  // Everything done once per frame before integrating it: self-collision pairs and anchors.
+  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x) {
+    build_self_pairs(x, 0.5 * self_distance_);
+    update_friction_anchors(x);
+  }
   std::size_t num_self_pairs() const { return self_pairs_.size(); }
 
   // ydot = f(t, y): xdot = v; vdot = F / m (0 for kinematic particles). y, ydot are [6n].
@@ -121,6 +150,8 @@ class ClothModel {
   std::vector<std::uint8_t> is_kin_;  // [n]
   std::array<Sphere, 2>     spheres_;
   std::vector<std::array<std::int32_t, 2>> self_pairs_;
+  std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor
+  std::vector<std::uint8_t>    anchored_;  // [n]
   // spatial hash scratch (no allocation per frame once sized)
   std::vector<std::int32_t> cell_start_, cell_items_, cell_of_;
 };

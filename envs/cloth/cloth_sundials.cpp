@@ -289,6 +289,7 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
     check_flag(CVodeSVtolerances(im.mem, cfg.rtol, im.atol), "CVodeSVtolerances");
     check_flag(CVodeSetMaxOrd(im.mem, cfg.max_order), "CVodeSetMaxOrd");
     check_flag(CVodeSetMaxNumSteps(im.mem, cfg.max_steps), "CVodeSetMaxNumSteps");
+    check_flag(CVodeSetMaxNonlinIters(im.mem, cfg.max_newton), "CVodeSetMaxNonlinIters");
     im.ls = SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx);
     LOOM_CHECK(im.ls, "SUNLinSol_SPGMR failed");
     check_flag(CVodeSetLinearSolver(im.mem, im.ls, nullptr), "CVodeSetLinearSolver");
@@ -391,6 +392,13 @@ void ClothIntegrator::restart(double t) {
     return;
   }
   accumulate_counters();
+  // Restart with the step size CVODE had reached (not its conservative initial estimate), so a
+  // restart at every picker-velocity change costs one BDF1 step, not a ramp-up from ~1e-5 s.
+  sunrealtype h = 0.0;
+  if (since_init_.steps > 0 && cfg_.reuse_step && CVodeGetCurrentStep(impl_->mem, &h) == CV_SUCCESS && h > 0.0)
+    check_flag(CVodeSetInitStep(impl_->mem, h), "CVodeSetInitStep");
+  else
+    check_flag(CVodeSetInitStep(impl_->mem, 0.0), "CVodeSetInitStep");
   since_init_ = {};
   check_flag(CVodeReInit(impl_->mem, t, impl_->y), "CVodeReInit");
   last_error_.clear();
@@ -453,6 +461,38 @@ Eigen::VectorXd ClothIntegrator::apply_preconditioner(double t, double gamma, co
   N_VDestroy(zv);
   LOOM_CHECK(rc == 0, "psolve failed");
   return z;
+}
+
+std::string ClothIntegrator::diagnose() {
+  auto& im = *impl_;
+  if (im.ark) return {};
+  sunrealtype h = 0, hcur = 0;
+  int         q = 0;
+  CVodeGetLastStep(im.mem, &h);
+  CVodeGetCurrentStep(im.mem, &hcur);
+  CVodeGetLastOrder(im.mem, &q);
+  N_Vector ele = N_VClone(im.y), w = N_VClone(im.y);
+  CVodeGetEstLocalErrors(im.mem, ele);
+  CVodeGetErrWeights(im.mem, w);
+  const Map          e = as_map(ele), wm = as_map(w), y = as_map(im.y);
+  const std::int64_t n = model_.num_particles();
+  Eigen::Index       worst = 0;
+  double             wv    = 0;
+  for (Eigen::Index i = 0; i < e.size(); ++i)
+    if (std::abs(e[i] * wm[i]) > wv) wv = std::abs(e[i] * wm[i]), worst = i;
+  const std::int64_t p = (worst % (3 * n)) / 3;
+  std::string        s = fmt::format("h {:.2e} hcur {:.2e} q {} worst {}{} p {} ({},{}) y {:.4f} v {:.3f},{:.3f},{:.3f} kin {} werr {:.2f}", h, hcur,
+                                     q, worst < 3 * n ? "x" : "v", "xyz"[worst % 3], p, p % model_.dimx(), p / model_.dimx(),
+                                     y[3 * p + 1], y[3 * n + 3 * p], y[3 * n + 3 * p + 1], y[3 * n + 3 * p + 2],
+                                     model_.is_kinematic(static_cast<std::int32_t>(p)), wv);
+  const auto& sp = model_.spheres();
+  for (const auto& s0 : sp) {
+    const Vec3 c = s0.c0 + s0.vel * (t_ - model_.frame_t0);
+    s += fmt::format(" dsph {:.4f}", (y.segment<3>(3 * p) - c).norm());
+  }
+  N_VDestroy(ele);
+  N_VDestroy(w);
+  return s;
 }
 
 const IntegratorStats& ClothIntegrator::stats() {

@@ -24,7 +24,7 @@ struct IntegratorConfig {
   Method         method        = Method::cvode_bdf;
   int            substeps      = 2;      // arkode_euler: fixed steps per advance() (per frame)
   int            retry_factor  = 8;      // arkode_euler: a failed frame is redone with this many times more steps
-  int            max_newton    = 8;      // arkode_euler: Newton iterations per step before a failure
+  int            max_newton    = 3;      // Newton iterations per step before a convergence failure
   bool           linearized    = true;   // arkode_euler: one Newton iteration per step (Baraff-Witkin)
   double         nl_coef       = 0.1;    // arkode_euler: Newton tolerance, x the WRMS unit of rtol/atol
   double         rtol          = 1e-3;   // relative tolerance of CVODE's local error test
@@ -37,6 +37,7 @@ struct IntegratorConfig {
   long           lsetup_every  = 20;     // CVODE steps between preconditioner setups (at most)
   double         dgamma_max    = 0.3;    // relative change of gamma that forces a setup
   bool           precond_bend  = false;  // bend springs in the LDLT pattern (else lumped on the diagonal)
+  bool           reuse_step    = false;  // restart() starts from the last step size (else CVODE's estimate)
 };
 
 // Cumulative solver work since construction (summed over CVodeReInit calls).
@@ -72,6 +73,8 @@ class ClothIntegrator {
   // Test hook: sets the preconditioner up at (t, state()) for `gamma` and applies it to r [6n].
   Eigen::VectorXd apply_preconditioner(double t, double gamma, const Eigen::VectorXd& r);
   const std::string&     last_error() const { return last_error_; }
+  // Last step size and order, and the component with the largest weighted local error estimate.
+  std::string diagnose();
 
  private:
   struct Impl;

@@ -52,7 +52,7 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
   y.tail(3 * n).setZero();
   integ.restart(0.0);
   auto frame = [&] {
-    model.build_self_pairs(integ.state().head(3 * n), 0.5 * model.self_distance());
+    model.begin_frame(integ.state().head(3 * n));
     if (!integ.advance(integ.time() + cfg.frame_dt))
       fail("variation {}: the cloth failed to settle: {}", seed, integ.last_error());
   };
@@ -67,6 +67,7 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
     y[3 * p] -= mean.x();
     y[3 * p + 2] -= mean.z();
   }
+  model.clear_friction_anchors();  // teleported
   integ.restart(integ.time());
   frame();
   // rotate about the vertical axis through the centroid

@@ -73,10 +73,13 @@ TEST(ClothFold, ResetPlacesClothAndPickersAsSoftGym) {
   // (placed from the variation's positions; the reset frame then moves the cloth by ~1e-8 m)
   EXPECT_LT((e.pickers()[0] - (c + Eigen::Vector3d(0, 0, 0.1))).norm(), 1e-6);
   EXPECT_LT((e.pickers()[1] - (c - Eigen::Vector3d(0, 0, 0.1))).norm(), 1e-6);
-  // settled flat near y = 0.005 and centred on the origin
-  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  // settled flat near y = 0.005 (sunk by the smoothed contact's sqrt(2 delta g / kappa)) and
+  // centred on the origin
+  const ClothPhysics ph;
+  const double       rest = 0.005 - std::sqrt(2.0 * ph.contact_smooth * ph.gravity / ph.contact_kappa);
+  Eigen::Vector3d    mean = Eigen::Vector3d::Zero();
   for (int p = 0; p < e.dimx() * e.dimy(); ++p) {
-    EXPECT_NEAR(x[3 * p + 1], 0.005, 3e-4);
+    EXPECT_NEAR(x[3 * p + 1], rest, 2e-4);
     mean += x.segment<3>(3 * p);
   }
   mean /= e.dimx() * e.dimy();

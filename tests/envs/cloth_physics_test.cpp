@@ -46,7 +46,7 @@ double norm2(const Eigen::VectorXd& v) {
 bool run_frames(ClothModel& m, ClothIntegrator& integ, int frames) {
   for (int f = 0; f < frames; ++f) {
     const Eigen::VectorXd x = integ.state().head(3 * m.num_particles());
-    m.build_self_pairs(x, 0.5 * m.self_distance());
+    m.begin_frame(x);
     if (!integ.advance(integ.time() + 0.01)) return false;
   }
   return true;
@@ -83,9 +83,13 @@ TEST(ClothPhysics, RestsFlatOnTheGround) {
     ymin = std::min(ymin, y[3 * p + 1]);
     ymax = std::max(ymax, y[3 * p + 1]);
   }
-  // sinks g/kappa = 0.1 mm into the contact layer, no more
-  EXPECT_GT(ymin, 0.005 - 3e-4);
-  EXPECT_LT(ymax, 0.005 + 1e-5);
+  // sinks to where the smoothed penalty carries its weight: kappa pen^2 / (2 delta) = g inside the
+  // smoothing depth (0.44 mm for delta = 1 mm), no more and no less
+  const ClothPhysics ph;
+  const double       sink = std::sqrt(2.0 * ph.contact_smooth * ph.gravity / ph.contact_kappa);
+  ASSERT_LT(sink, ph.contact_smooth);
+  EXPECT_GT(ymin, 0.005 - sink - 2e-5);
+  EXPECT_LT(ymax, 0.005 - sink + 2e-5);
   EXPECT_LT(max_abs(y.tail(3 * n)), 1e-3);
   EXPECT_LT(max_stretch_strain(m, y), 1e-3);
 }
@@ -141,6 +145,33 @@ TEST(ClothPhysics, FoldStaysFolded) {
   std::printf("fold: min layer gap %.4f m (contact distance %.4f), max slide %.4f m\n", min_gap, ds, max_slide);
   EXPECT_GT(min_gap, 0.5 * ds);  // never passes through
   EXPECT_LT(max_slide, 0.02);
+}
+
+// The contact law is C1 in the penetration and continuous in the velocity: no force jump when a
+// particle touches while approaching (the Kelvin-Voigt law jumped by c |v|), and the analytic
+// derivatives agree with finite differences on both sides of the smoothing depth.
+TEST(ClothPhysics, ContactForceIsSmooth) {
+  const ClothPhysics ph;
+  const double       dl = ph.contact_smooth;
+  EXPECT_EQ(contact_force(ph, 0.0, -1.0).f, 0.0);
+  EXPECT_LT(contact_force(ph, 1e-9, -1.0).f, 1e-3);  // touching at 1 m/s: no jump
+  const double kv_jump = ph.contact_damping * 1.0;  // what a Kelvin-Voigt law would give
+  EXPECT_GT(kv_jump, 100.0);
+  for (double pen : {0.2 * dl, 0.7 * dl, 0.999 * dl, 1.001 * dl, 3.0 * dl})
+    for (double vs : {-0.3, 0.0, 0.01}) {
+      const ContactForce c = contact_force(ph, pen, vs);
+      const double       e = 1e-8;
+      const double fd_pen  = (contact_force(ph, pen + e, vs).f - contact_force(ph, pen - e, vs).f) / (2 * e);
+      const double fd_v    = (contact_force(ph, pen, vs + e).f - contact_force(ph, pen, vs - e).f) / (2 * e);
+      EXPECT_NEAR(c.df_dpen, fd_pen, 1e-4 * ph.contact_kappa) << pen << " " << vs;
+      EXPECT_NEAR(c.df_dvsep, fd_v, 1e-4 * ph.contact_damping) << pen << " " << vs;
+    }
+  // continuity of the force and its slope at the smoothing depth
+  const ContactForce below = contact_force(ph, dl * (1 - 1e-9), -0.1), above = contact_force(ph, dl * (1 + 1e-9), -0.1);
+  EXPECT_NEAR(below.f, above.f, 1e-3);
+  EXPECT_NEAR(below.df_dpen, above.df_dpen, 1e-2 * ph.contact_kappa);
+  // beyond the depth it is the plain penalty, shifted by delta / 2 (stiffness kappa)
+  EXPECT_NEAR(contact_force(ph, 3 * dl, 0.0).f, ph.contact_kappa * 2.5 * dl, 1e-9);
 }
 
 // Without contacts the preconditioner is the exact inverse of CVODE's Newton matrix I - gamma J
