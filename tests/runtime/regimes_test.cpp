@@ -18,6 +18,7 @@
 #include "runtime/obs_feed.h"
 #include "runtime/policy_runner.h"
 #include "runtime/train/trainer.h"
+#include "tests/runtime/two_demos.h"
 #include "tests/test_util.h"
 
 namespace loom::runtime {
@@ -170,35 +171,6 @@ TEST(ObsFeed, ModalityDropoutRateAndInferenceMasks) {
   }
 }
 
-// Frames of the first two demonstrations with images, read straight from the shared Zarr.
-TrainingData two_demos_with_images() {
-  const fs::path z    = shared_path("data/pusht/pusht_cchi_v7_replay.zarr");
-  const auto     ends = envs::ZarrArray::open(z / "meta/episode_ends").read_i64();
-  const auto     st   = envs::ZarrArray::open(z / "data/state").read_f32();
-  const auto     kp   = envs::ZarrArray::open(z / "data/keypoint").read_f32();
-  const auto     act  = envs::ZarrArray::open(z / "data/action").read_f32();
-  TrainingData   t;
-  t.obs_dim = 20;
-  t.action_dim = 2;
-  t.episode_ends = {ends[0], ends[1]};
-  const auto rows = static_cast<std::size_t>(ends[1]);
-  for (std::size_t r = 0; r < rows; ++r) {
-    for (int k = 0; k < 18; ++k) t.obs.push_back(kp[r * 18 + static_cast<std::size_t>(k)]);
-    for (int k = 0; k < 2; ++k) {
-      t.obs.push_back(st[r * 5 + static_cast<std::size_t>(k)]);
-      t.agent_pos.push_back(st[r * 5 + static_cast<std::size_t>(k)]);
-    }
-  }
-  t.actions.assign(act.begin(), act.begin() + static_cast<std::ptrdiff_t>(rows * 2));
-  t.image_size = 96;
-  // The Zarr stores the frames as float32 pixel values 0..255.
-  std::vector<float> img(rows * 96 * 96 * 3);
-  envs::ZarrArray::open(z / "data/img").read_rows(0, ends[1], std::as_writable_bytes(std::span(img)));
-  t.images.resize(img.size());
-  for (std::size_t i = 0; i < img.size(); ++i) t.images[i] = static_cast<std::uint8_t>(img[i]);
-  return t;
-}
-
 TrainConfig tiny_train(int threads) {
   TrainConfig c;
   c.batch_size       = 4;
@@ -214,7 +186,7 @@ TrainConfig tiny_train(int threads) {
 using test::slurp;
 
 TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
-  const TrainingData data = two_demos_with_images();
+  const TrainingData data = two_demos(true);
   const auto         base = test::scratch_dir();
   for (const char* regime : {"image", "privileged"}) {
     const auto policy = tiny(regime);
@@ -233,7 +205,7 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
 }
 
 TEST(Regimes, PrivilegedPolicyActsFromImagesAlone) {
-  const TrainingData data = two_demos_with_images();
+  const TrainingData data = two_demos(true);
   const auto         root = test::scratch_dir();
   train_policy(tiny("privileged"), tiny_train(2), data, root / "p", false);
   PolicyRunner runner(root / "p/checkpoint.safetensors", 2, 2);
