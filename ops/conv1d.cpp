@@ -15,8 +15,9 @@ namespace loom::ops {
 
 namespace {
 
-constexpr std::int64_t kColBlock   = 128;  // conv1d_dw: columns (ci, kk) of dw per work item
-constexpr std::int64_t kBatchChunk = 16;  // batch rows per GEMM (all three kernels)
+constexpr std::int64_t kBatchChunk  = 8;     // conv1d, conv1d_dx: batch rows per GEMM (8 vs 16: 2-7 % faster, results.md)
+constexpr std::int64_t kDwBlock     = 32;    // conv1d_dw: (ci, kk) columns of dw per item (at most)
+constexpr std::int64_t kDwInnerCols = 1024;  // conv1d_dw: GEMM inner size per step (batch rows x To)
 
 struct Geo {
   std::int64_t b, ci, ti, co, to, k;
@@ -210,49 +211,62 @@ void conv1d_dw_ref(const KernelCtx& c) {
       }
 }
 
-// Two phases. (1) dy [B, Co, To] is regathered once into dyg [Co, B*To] (shared scratch, one
-// batch row per item). (2) Each item owns kColBlock columns (ci, kk) of dw: it builds their im2col
-// rows over the whole batch, cols [w, B*To], and writes dw[:, block] = dyg cols^T in one GEMM with
-// inner size B*To -- one writer per element, no cross-item reduction. (Building cols transposed,
-// so that libxsmm could take the product, was slower: strided writes; measured 424 vs ~280 ms.)
+// Columns (ci, kk) of dw per item, and batch rows per inner step: a function of the shapes only.
+std::int64_t dw_block(const Geo& g) { return std::min(kDwBlock, g.ci * g.k); }
+std::int64_t dw_step_rows(const Geo& g) { return std::clamp<std::int64_t>(kDwInnerCols / g.to, 1, g.b); }
+
+// The structure of conv2d_dw (ops/conv2d.cpp). (1) dy [B, Co, To] transposed into dyt [B*To, Co]
+// (shared scratch, one batch row per item). (2) Each item owns a block of (ci, kk) columns of dw
+// and walks the batch in steps of dw_step_rows: the block's im2col rows for the step, cols
+// [w, nb*To], then dwt [w, Co] (+)= cols dyt[step] -- an NN product, libxsmm's fast case (the NT
+// product dyg cols^T went to Eigen: 108 GFLOP/s in the small U-Net) -- steps summed in order, one
+// writer per element; finally dw[:, block] = dwt^T.
 void conv1d_dw_fast(const KernelCtx& c) {
   const Geo          g   = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv1dAttrs>());
-  const std::int64_t cik = g.ci * g.k, n = g.b * g.to;
-  float*             dyg = c.shared;
+  const std::int64_t cik = g.ci * g.k, blk_w = dw_block(g), step = dw_step_rows(g);
+  float*             dyt = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t b = lo; b < hi; ++b)
-      for (std::int64_t co = 0; co < g.co; ++co) {
-        const float* src = in(c, 0) + (b * g.co + co) * g.to;
-        std::copy(src, src + g.to, dyg + co * n + b * g.to);
-      }
+    for (std::int64_t b = lo; b < hi; ++b) {
+      const float* src = in(c, 0) + b * g.co * g.to;
+      float*       dst = dyt + b * g.to * g.co;
+      for (std::int64_t co = 0; co < g.co; ++co)
+        for (std::int64_t t = 0; t < g.to; ++t) dst[t * g.co + co] = src[co * g.to + t];
+    }
   });
-  c.par.for_range((cik + kColBlock - 1) / kColBlock, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
-    float* col = c.scratch + worker * c.scratch_floats;  // [w, B*To]
+  c.par.for_range((cik + blk_w - 1) / blk_w, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* col = c.scratch + worker * c.scratch_floats;  // [w, step*To]
+    float* dwt = col + blk_w * step * g.to;               // [w, Co]
     for (std::int64_t blk = lo; blk < hi; ++blk) {
-      const std::int64_t r0 = blk * kColBlock, w = std::min(kColBlock, cik - r0);
-      for (std::int64_t r = 0; r < w; ++r) {
-        const std::int64_t ci = (r0 + r) / g.k, kk = (r0 + r) % g.k;
-        const auto [tlo, thi] = valid_range(g, kk);
-        for (std::int64_t b = 0; b < g.b; ++b) {
-          float*       row = col + r * n + b * g.to;
-          const float* src = in(c, 1) + (b * g.ci + ci) * g.ti + (tlo * g.s - g.p + kk);
-          std::fill(row, row + tlo, 0.0f);
-          for (std::int64_t t = tlo; t < thi; ++t, src += g.s) row[t] = *src;
-          std::fill(row + thi, row + g.to, 0.0f);
+      const std::int64_t r0 = blk * blk_w, w = std::min(blk_w, cik - r0);
+      for (std::int64_t b0 = 0; b0 < g.b; b0 += step) {
+        const std::int64_t nb = std::min(step, g.b - b0), kn = nb * g.to;
+        for (std::int64_t r = 0; r < w; ++r) {
+          const std::int64_t ci = (r0 + r) / g.k, kk = (r0 + r) % g.k;
+          const auto [tlo, thi] = valid_range(g, kk);
+          for (std::int64_t b = 0; b < nb; ++b) {
+            float*       row = col + r * kn + b * g.to;
+            const float* src = in(c, 1) + ((b0 + b) * g.ci + ci) * g.ti + (tlo * g.s - g.p + kk);
+            std::fill(row, row + tlo, 0.0f);
+            if (g.s == 1) std::copy(src, src + (thi - tlo), row + tlo);
+            else
+              for (std::int64_t t = tlo; t < thi; ++t, src += g.s) row[t] = *src;
+            std::fill(row + thi, row + g.to, 0.0f);
+          }
         }
+        sgemm(false, false, w, g.co, kn, 1.0f, col, kn, dyt + b0 * g.to * g.co, g.co, b0 == 0 ? 0.0f : 1.0f, dwt, g.co);
       }
-      sgemm(false, true, g.co, w, n, 1.0f, dyg, n, col, n, 0.0f, c.out + r0, cik);  // dyg cols^T
+      for (std::int64_t co = 0; co < g.co; ++co)
+        for (std::int64_t r = 0; r < w; ++r) c.out[co * cik + r0 + r] = dwt[r * g.co + co];
     }
   });
 }
 
 std::int64_t conv1d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Shape& dy = gr.node(n.inputs[0]).shape;
-  return kColBlock * dy[0] * dy[2];  // cols of one column block over the batch
+  const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv1dAttrs>());
+  return dw_block(g) * (dw_step_rows(g) * g.to + g.co);  // cols of one step + dwt
 }
 std::int64_t conv1d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
-  const Shape& dy = gr.node(n.inputs[0]).shape;
-  return dy[1] * dy[0] * dy[2];  // dyg [Co, B*To]
+  return gr.node(n.inputs[0]).shape.numel();  // dyt [B*To, Co]
 }
 
 // dw = sum dy (x) x  =>  d(dy) = conv1d(x, ddw),  d(x) = conv1d_dx(dy, ddw)

@@ -25,6 +25,7 @@
   X(conv1d_dw,              true)          \
   X(group_norm,             true)          \
   X(group_norm_backward,    false)         \
+  X(group_norm_param_grads, false)         \
   X(mish,                   true)          \
   X(mish_backward,          false)         \
   X(relu,                   true)          \

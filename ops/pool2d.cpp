@@ -1,5 +1,6 @@
 #include "ops/pool2d.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -37,15 +38,54 @@ std::int64_t argmax(const float* xp, const Geo& g, std::int64_t oh, std::int64_t
   return best;  // >= 0: a window always holds a real tap when p <= k/2
 }
 
+// argmax() for a window wholly inside the plane, with the kernel size known at compile time: the
+// same scan order and tie/NaN rule, without bounds or a branch per tap (the 3x3 stride-2 stem pool
+// of the ResNet is ~8 % of an image training step with the generic scan)
+template <int K>
+std::int64_t argmax_inner(const float* xp, std::int64_t w, std::int64_t h0, std::int64_t w0) {
+  std::int64_t best = h0 * w + w0;
+  float        v    = xp[best];
+  for (int i = 0; i < K; ++i)
+    for (int j = (i == 0 ? 1 : 0); j < K; ++j) {
+      const std::int64_t at   = (h0 + i) * w + (w0 + j);
+      const float        t    = xp[at];
+      const bool         take = t > v || t != t;
+      best                    = take ? at : best;
+      v                       = take ? t : v;
+    }
+  return best;
+}
+
+// the output rows/columns whose windows lie wholly inside the plane: [lo, hi)
+struct Span {
+  std::int64_t lo, hi;
+};
+Span inner_outputs(std::int64_t n_in, std::int64_t n_out, const Geo& g) {
+  const std::int64_t lo = std::min<std::int64_t>(n_out, (g.p + g.s - 1) / g.s);               // o*s - p >= 0
+  const std::int64_t hi = std::clamp<std::int64_t>((n_in - g.k + g.p) / g.s + 1, lo, n_out);  // o*s - p + k <= n
+  return {lo, hi};
+}
+
+// calls f(oh, ow, index of the window's first maximum) for every output of the plane
+template <typename F>
+void for_each_argmax(const float* xp, const Geo& g, F&& f) {
+  const Span rows = inner_outputs(g.h, g.ho, g), cols = inner_outputs(g.w, g.wo, g);
+  for (std::int64_t oh = 0; oh < g.ho; ++oh) {
+    const bool inner_row = oh >= rows.lo && oh < rows.hi && g.k == 3;
+    for (std::int64_t ow = 0; ow < g.wo; ++ow) {
+      if (inner_row && ow >= cols.lo && ow < cols.hi) f(oh, ow, argmax_inner<3>(xp, g.w, oh * g.s - g.p, ow * g.s - g.p));
+      else f(oh, ow, argmax(xp, g, oh, ow));
+    }
+  }
+}
+
 void forward_plane(float* yp, const float* xp, const Geo& g) {
-  for (std::int64_t oh = 0; oh < g.ho; ++oh)
-    for (std::int64_t ow = 0; ow < g.wo; ++ow) yp[oh * g.wo + ow] = xp[argmax(xp, g, oh, ow)];
+  for_each_argmax(xp, g, [&](std::int64_t oh, std::int64_t ow, std::int64_t at) { yp[oh * g.wo + ow] = xp[at]; });
 }
 
 void backward_plane(float* dxp, const float* dyp, const float* xp, const Geo& g) {
   std::fill(dxp, dxp + g.h * g.w, 0.0f);
-  for (std::int64_t oh = 0; oh < g.ho; ++oh)
-    for (std::int64_t ow = 0; ow < g.wo; ++ow) dxp[argmax(xp, g, oh, ow)] += dyp[oh * g.wo + ow];
+  for_each_argmax(xp, g, [&](std::int64_t oh, std::int64_t ow, std::int64_t at) { dxp[at] += dyp[oh * g.wo + ow]; });
 }
 
 // reference: a direct scan of every window with its own tie rule, written apart from argmax()

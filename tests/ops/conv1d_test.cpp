@@ -52,8 +52,11 @@ TEST(Conv1d, DxFastMatchesRefGradientsAndSplits) {  // the transposed convolutio
 }
 
 TEST(Conv1d, DwFastMatchesRefGradientsAndSplits) {
-  // 18 batch rows, 70 output channels; then 30 x 5 = 150 (ci, kk) columns: two column blocks
+  // 18 batch rows, 70 output channels; 300 rows x 4 steps: two batch steps summed (1,024 inner
+  // columns per step), the second partial; then 30 x 5 = 150 (ci, kk) columns: five column blocks
   for (const OpCase& big : {OpCase{.inputs = {{{18, 70, 4}}, {{18, 2, 8}}},
+                                   .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 3, 2, 1); }},
+                            OpCase{.inputs = {{{300, 3, 4}}, {{300, 2, 8}}},
                                    .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 3, 2, 1); }},
                             OpCase{.inputs = {{{3, 4, 8}}, {{3, 30, 8}}},
                                    .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 5, 1, 2); }}}) {
@@ -70,7 +73,7 @@ TEST(Conv1d, LargeChannelCountsMatchRef) {  // GEMM blocking paths of Eigen
                           .fast_tol = 1e-5f});
 }
 
-TEST(Conv1d, BatchChunksMatchRefAndSplit) {  // 18 rows: a full chunk of 16 and a partial one
+TEST(Conv1d, BatchChunksMatchRefAndSplit) {  // 18 rows: two full chunks of 8 and a partial one
   for (const OpCase& c : {OpCase{.inputs = {{{18, 6, 8}}, {{5, 6, 3}}},
                                  .build  = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 2, 1); }},
                           OpCase{.inputs = {{{18, 5, 4}}, {{5, 6, 4}}},

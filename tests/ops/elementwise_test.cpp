@@ -66,6 +66,21 @@ TEST(GroupNorm, FusedAffineFastMatchesRefGradientsAndSplits) {
   }
 }
 
+TEST(GroupNorm, BackwardKernelsWithWeightAndParamGradsMatchRefAndSplit) {
+  const ops::GroupNormAttrs a{4, 1e-5f};
+  for (const graph::Shape& xs : {graph::Shape{2, 8, 5}, graph::Shape{3, 8, 3, 4}}) {
+    SCOPED_TRACE(xs.str());
+    // backward kernels have no backward rule of their own: no gradients through them
+    for (const OpCase& c : {OpCase{.inputs = {{xs, -1.0f, 1.0f, false}, {xs, -2.0f, 3.0f, false}, {{8}, 0.5f, 1.5f, false}},
+                                   .build  = [=](const std::vector<Tensor>& x) { return ops::group_norm_backward(x[0], x[1], a, x[2]); }},
+                            OpCase{.inputs = {{xs, -1.0f, 1.0f, false}, {xs, -2.0f, 3.0f, false}},
+                                   .build  = [=](const std::vector<Tensor>& x) { return ops::group_norm_param_grads(x[0], x[1], a); }}}) {
+      check_fast_matches_ref(c);
+      check_split_invariance(c);
+    }
+  }
+}
+
 TEST(GroupNorm, MatchesTorchGolden) {  // unfused (xhat * w + b by broadcasting ops) and fused
   check_golden("group_norm_g4", [](auto& x, const nlohmann::json& a) {
     const Tensor xhat = ops::group_norm(x["x"], a["groups"].get<int>());

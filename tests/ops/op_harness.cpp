@@ -54,7 +54,7 @@ std::unique_ptr<Built> build(const OpCase& c) {
   for (std::size_t i = 0; i < c.inputs.size(); ++i)
     if (c.inputs[i].grad) wrt.push_back(b->xs[i]);
   if (!wrt.empty()) b->grads = ops::gradients(b->loss, wrt);
-  std::vector<Tensor> outs{b->out};
+  std::vector<Tensor> outs{b->out, b->loss};  // the loss keeps r in the program when no gradient is checked
   outs.insert(outs.end(), b->grads.begin(), b->grads.end());
   b->prog = std::make_unique<graph::Program>(b->g, outs, b->params, graph::CompileOptions{.workers = 3});
   for (std::size_t i = 0; i < c.inputs.size(); ++i)
