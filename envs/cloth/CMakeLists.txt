@@ -2,6 +2,8 @@
 add_library(loom_cloth STATIC
   cloth_model.cpp
   cloth_sundials.cpp
+  line_cholesky.cpp
+  precond_linsol.cpp
   cloth_metric.cpp
   cloth_fold.cpp
   cloth_variations.cpp

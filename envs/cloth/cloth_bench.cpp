@@ -1,9 +1,9 @@
 // ClothFold benchmark and stress program (not a test): env steps/s on one core, the share of
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
-//                    [--seed N] [--first E] [--precond ldlt|jacobi] [--method euler|bdf] [--substeps K]
+//                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
-//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--reuse 0|1]
+//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 #include <chrono>
@@ -24,7 +24,7 @@ using namespace loom::envs;
 using namespace loom::envs::cloth;
 
 int main(int argc, char** argv) {
-  std::string resolution = "cpu", policy = "random", precond = "ldlt";
+  std::string resolution = "cpu", policy = "random", precond = "line";
   int         episodes = 2, steps = 100;
   std::uint64_t seed = 1;
   double rtol = -1, atolx = -1, atolv = -1;
@@ -34,6 +34,7 @@ int main(int argc, char** argv) {
   double dgmax = -1;
   int    reuse = -1, first = 0;
   double stick = -1;
+  int    frame_stops = 0, krylov = -1;
   int newton = -1, linearized = -1, trace = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
@@ -61,6 +62,8 @@ int main(int argc, char** argv) {
     else if (k == "--reuse") reuse = std::atoi(v.c_str());
     else if (k == "--first") first = std::atoi(v.c_str());
     else if (k == "--stick") stick = std::atof(v.c_str());
+    else if (k == "--frame-stops") frame_stops = std::atoi(v.c_str());
+    else if (k == "--krylov") krylov = std::atoi(v.c_str());
     else {
       std::fprintf(stderr, "unknown flag %s\n", k.c_str());
       return 2;
@@ -68,7 +71,9 @@ int main(int argc, char** argv) {
   }
   try {
     ClothFoldConfig cfg = ClothFoldConfig::named(resolution);
-    cfg.integrator.precond = precond == "jacobi" ? Preconditioner::block_jacobi : Preconditioner::sparse_ldlt;
+    cfg.integrator.precond = precond == "jacobi" ? Preconditioner::block_jacobi
+                             : precond == "ldlt" ? Preconditioner::sparse_ldlt
+                                                 : Preconditioner::line_cholesky;
     if (rtol > 0) cfg.integrator.rtol = rtol;
     if (atolx > 0) cfg.integrator.atol_x = atolx;
     if (atolv > 0) cfg.integrator.atol_v = atolv;
@@ -83,6 +88,8 @@ int main(int argc, char** argv) {
     if (dgmax > 0) cfg.integrator.dgamma_max = dgmax;
     if (reuse >= 0) cfg.integrator.reuse_step = reuse != 0;
     if (stick >= 0) cfg.physics.ground_stick_k = stick;
+    cfg.frame_stops = frame_stops != 0;
+    if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
     if (linearized >= 0) cfg.integrator.linearized = linearized != 0;
     if (nlcoef > 0) cfg.integrator.nl_coef = nlcoef;
     Batch<ClothFold> batch(cfg, 1);

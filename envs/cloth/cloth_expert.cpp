@@ -11,13 +11,8 @@ using Vec3 = Eigen::Vector3d;
 
 double xz_dist(const Vec3& a, const Vec3& b) { return std::hypot(a.x() - b.x(), a.z() - b.z()); }
 
-// Normalized action moving from `from` toward `to` at `speed` (1 = 0.01 m/frame), never overshooting.
-Vec3 toward(const Vec3& from, const Vec3& to, double speed, double step_m) {
-  const Vec3   d = to - from;
-  const double n = d.norm();
-  if (n < 1e-12) return Vec3::Zero();
-  return d / n * std::min(speed, n / step_m);
-}
+// DMfD's direction: the 3-D unit vector (the 1e-8 guards a zero vector), before components are zeroed.
+Vec3 unit(const Vec3& d) { return d / (d.norm() + 1e-8); }
 
 }  // namespace
 
@@ -56,37 +51,39 @@ void ClothFoldExpert::reset(const ClothFold& env) {
   }
   pick_  = {pick[0], pick[1]};
   drop_  = {drop[0], drop[1]};
+  pick_pos_ = {pos(pick[0]), pos(pick[1])};
   phase_ = 0;
 }
 
 void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
-  const Eigen::VectorXd x      = env.positions();
-  const auto&           pk     = env.pickers();
-  const double          step_m = 0.08;  // m per env step at a normalized action of 1 (8 x 0.01)
+  const Eigen::VectorXd x  = env.positions();
+  const auto&           pk = env.pickers();
   auto pos = [&](std::int32_t p) { return Vec3(x.segment<3>(3 * p)); };
-  if (env.step_count() > 90) phase_ = 4;
+  auto lifted = [](const Vec3& c) { return Vec3(c.x(), kLiftY, c.z()); };
 
-  // switch conditions (either picker), checked before acting as DMfD does
-  for (int i = 0; i < 2 && phase_ < 4; ++i) {
-    const Vec3 c = pos(pick_[static_cast<std::size_t>(i)]), d = pos(drop_[static_cast<std::size_t>(i)]);
-    const Vec3 p = pk[static_cast<std::size_t>(i)];
+  // switch conditions (either picker), checked before acting as DMfD does; the pick corners are
+  // where they were at reset, the drop corners where they are now
+  for (int i = 0; i < 2; ++i) {
+    const auto u = static_cast<std::size_t>(i);
+    const Vec3 c = pick_pos_[u], d = pos(drop_[u]), p = pk[u];
     if (phase_ == 0 && xz_dist(p, c) < 0.01) phase_ = 1;
-    else if (phase_ == 1 && (p - c).norm() < 0.06125) phase_ = 2;
-    else if (phase_ == 2 && (p - Vec3(c.x(), 0.2, c.z())).norm() < 0.06125) phase_ = 3;
+    else if (phase_ == 1 && (p - c).norm() < kPickDist) phase_ = 2;
+    else if (phase_ == 2 && (p - lifted(c)).norm() < kPickDist) phase_ = 3;
     else if (phase_ == 3 && xz_dist(p, d) < 0.01) phase_ = 4;
   }
+  if (env.step_count() > 90) phase_ = 4;
 
   for (int i = 0; i < 2; ++i) {
     const auto u = static_cast<std::size_t>(i);
-    const Vec3 c = pos(pick_[u]), d = pos(drop_[u]), p = pk[u];
-    Vec3       a = Vec3::Zero();
+    const Vec3 c = pick_pos_[u], d = pos(drop_[u]), p = pk[u];
+    Vec3       a;
     float      pick = -1.0f;
     switch (phase_) {
-      case 0: a = toward(p, Vec3(c.x(), p.y(), c.z()), 1.0, step_m); break;
-      case 1: a = toward(p, Vec3(p.x(), c.y(), p.z()), 1.0, step_m); break;
-      case 2: a = toward(p, Vec3(p.x(), 0.2, p.z()), 1.0, step_m), pick = 1.0f; break;
-      case 3: a = toward(p, Vec3(d.x(), p.y(), d.z()), 0.5, step_m), pick = 1.0f; break;
-      default: a = Vec3(d.x() - p.x(), 0.0, d.z() - p.z()); break;  // raw offset, released
+      case 0: a = unit(c - p), a.y() = 0.0; break;                          // over the corner
+      case 1: a = unit(c - p), a.x() = a.z() = 0.0; break;                  // down to it
+      case 2: a = unit(lifted(c) - p), a.x() = a.z() = 0.0, pick = 1.0f; break;  // pick, lift
+      case 3: a = 0.5 * unit(d - p), a.y() = 0.0, pick = 1.0f; break;       // carry at half speed
+      default: a = d - p, a.y() = 0.0; break;                                // released: raw offset
     }
     for (int k = 0; k < 3; ++k) out[4 * u + static_cast<std::size_t>(k)] = static_cast<float>(a[k]);
     out[4 * u + 3] = pick;

@@ -165,7 +165,7 @@ void ClothFold::reset_to(int dimx, int dimy, const Eigen::VectorXd& x0, const Sl
   // One frame with the pickers in place, then record the initial state (SoftGym _reset).
   Failure why = Failure::none;
   stage_contacts();
-  if (!stage_solve(why) || !stage_check(why)) {
+  if (!stage_solve(why, integ_->time() + cfg_.frame_dt) || !stage_check(why)) {
     // a settled variation cannot fail here unless the config is broken: start from it unmoved
     y.head(3 * n) = x0;
     y.tail(3 * n).setZero();
@@ -211,16 +211,23 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
     picker_vel_[u] = (target[u] - picker_[u]) / cfg_.frame_dt;
   }
 
-  // The held particle moves with its picker (kinematic, exactly the picker's displacement).
-  std::vector<std::int32_t> kin;
-  auto                      v = integ_->state().tail(3 * n);
+  // The held particle moves with its picker (kinematic at the picker's velocity, so exactly the
+  // picker's displacement). A released one keeps the velocity it was moved with: a state change,
+  // effective because the held set changed and CVODE restarts.
+  std::array<std::int32_t, 2>   kin{};
+  std::array<Eigen::Vector3d, 2> kin_vel;
+  std::size_t                   nk = 0;
+  auto                          v  = integ_->state().tail(3 * n);
   for (int i = 0; i < 2; ++i) {
     const auto u = static_cast<std::size_t>(i);
+    if (held_before[u] >= 0 && held_before[u] != held_[u]) v.segment<3>(3 * held_before[u]) = vel_before[u];
     if (held_[u] < 0) continue;
-    kin.push_back(held_[u]);
+    kin[nk]     = held_[u];
+    kin_vel[nk] = picker_vel_[u];
     v.segment<3>(3 * held_[u]) = picker_vel_[u];
+    ++nk;
   }
-  model_->set_kinematic(kin);
+  model_->set_kinematic({kin.data(), nk}, {kin_vel.data(), nk});
   for (int i = 0; i < 2; ++i) {
     auto& s = model_->spheres()[static_cast<std::size_t>(i)];
     s.c0    = picker_[static_cast<std::size_t>(i)];
@@ -228,10 +235,11 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
   }
   model_->frame_t0 = integ_->time();
   picker_          = target;
-  // A state discontinuity (restart CVODE) only if a held particle's velocity jumps or the held set
-  // changes; a free sphere's new velocity only kinks the contact force in time.
+  // A state discontinuity (restart CVODE) only if the held set changes; a new picker velocity only
+  // kinks the prescribed motions in time (no step straddles it: see step()).
   bool changed = held_ != held_before;
-  for (std::size_t u = 0; u < 2; ++u) changed = changed || (held_[u] >= 0 && picker_vel_[u] != vel_before[u]);
+  if (cfg_.frame_stops)
+    for (std::size_t u = 0; u < 2; ++u) changed = changed || (held_[u] >= 0 && picker_vel_[u] != vel_before[u]);
   return changed;
 }
 
@@ -242,10 +250,10 @@ void ClothFold::stage_contacts() {
 }
 
 // Stage 3: one frame of implicit integration.
-bool ClothFold::stage_solve(Failure& why) {
+bool ClothFold::stage_solve(Failure& why, double t_stop) {
   bool ok = false;
   try {
-    ok = integ_->advance(integ_->time() + cfg_.frame_dt);
+    ok = integ_->advance(integ_->time() + cfg_.frame_dt, t_stop);
   } catch (const Error& e) {
     last_failure_ = e.what();
     ok            = false;
@@ -288,11 +296,18 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
     pick[u]      = clip(action[4 * u + 3]) > 0.0;  // raw (a+1)/2 > 0.5
   }
 
-  Failure why = Failure::none;
+  Failure      why      = Failure::none;
+  const double step_end = integ_->time() + cfg_.action_repeat * cfg_.frame_dt;  // s
   for (int r = 0; r < cfg_.action_repeat; ++r) {
     if (stage_pickers(delta, pick)) integ_->restart(integ_->time());
     stage_contacts();
-    if (!stage_solve(why) || !stage_check(why)) {
+    // CVODE may step on to the next moment a picker's velocity can change: the env-step end, or
+    // the next frame if the workspace clamp changes it there
+    double t_stop = cfg_.frame_stops ? 0.0 : step_end;
+    const std::array<Vec3, 2> next = clamp_to_workspace({picker_[0] + delta[0], picker_[1] + delta[1]});
+    for (std::size_t u = 0; u < 2; ++u)
+      if (((next[u] - picker_[u]) / cfg_.frame_dt - picker_vel_[u]).norm() > 1e-9) t_stop = 0.0;  // = this frame's end
+    if (!stage_solve(why, t_stop) || !stage_check(why)) {
       handle_failure(why, out);
       return {.reward = 0.0f, .done = false, .failed = true};
     }

@@ -44,6 +44,10 @@ struct ClothFoldConfig {
   std::array<double, 3> bounds_high = {1.0, 0.5, 0.4};    // m
   int    min_side_sg = 60, max_side_sg = 119;  // particles per side at SoftGym's spacing (randint(60,120))
   double sg_spacing  = 0.00625;                // m: physical size = (n_sg - 1) * sg_spacing
+  // integration: CVODE steps on to the env-step end (picker velocities are constant within an env
+  // step); frame_stops = true is the old way, kept to measure against: a stop at every frame end
+  // and a restart whenever a held particle's velocity changes
+  bool frame_stops = false;
   // robustness
   double max_speed    = 20.0;   // m/s: any particle faster than this is a runaway
   int    settle_frames = 1000;  // variation generation: frames until every |v_i| < settle_speed
@@ -109,7 +113,7 @@ class ClothFold {
   // the named stages of one env step (one frame each, repeated action_repeat times)
   bool stage_pickers(const std::array<Eigen::Vector3d, 2>& delta, const std::array<bool, 2>& pick);
   void stage_contacts();
-  bool stage_solve(Failure& why);
+  bool stage_solve(Failure& why, double t_stop);  // one frame; CVODE never steps past t_stop
   bool stage_check(Failure& why);
   void write_fields(const Slot& out, Failure failure) const;
   void build_sim(int dimx, int dimy);

@@ -83,9 +83,13 @@ Eigen::VectorXd ClothModel::flat_positions(double y) const {
 
 bool ClothModel::is_kinematic(std::int32_t p) const { return is_kin_[static_cast<std::size_t>(p)] != 0; }
 
-void ClothModel::set_kinematic(std::span<const std::int32_t> ids) {
+void ClothModel::set_kinematic(std::span<const std::int32_t> ids, std::span<const Eigen::Vector3d> vels) {
+  LOOM_CHECK(vels.empty() || vels.size() == ids.size(), "set_kinematic: {} particles but {} velocities", ids.size(),
+             vels.size());
   for (std::int32_t p : kinematic_) is_kin_[static_cast<std::size_t>(p)] = 0;
   kinematic_.assign(ids.begin(), ids.end());
+  kin_vel_.assign(ids.size(), Eigen::Vector3d::Zero());
+  for (std::size_t i = 0; i < vels.size(); ++i) kin_vel_[i] = vels[i];
   for (std::int32_t p : kinematic_) is_kin_[static_cast<std::size_t>(p)] = 1;
 }
 
@@ -195,7 +199,9 @@ StickForce stick_force(const ClothPhysics& ph, const Eigen::Vector2d& d, const E
 void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<Eigen::VectorXd> ydot) const {
   const std::int64_t n  = num_particles();
   const auto         x  = y.head(3 * n);
-  const auto         v  = y.tail(3 * n);
+  v_eff_             = y.tail(3 * n);
+  for (std::size_t i = 0; i < kinematic_.size(); ++i) v_eff_.segment<3>(3 * kinematic_[i]) = kin_vel_[i];
+  const auto&        v  = v_eff_;
   auto               xd = ydot.head(3 * n);
   auto               a  = ydot.tail(3 * n);  // acceleration (force per unit mass)
   const ClothPhysics& ph = phys_;
@@ -271,7 +277,9 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
 void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, JacobianPieces& out) const {
   const std::int64_t  n = num_particles();
   const auto          x = y.head(3 * n);
-  const auto          v = y.tail(3 * n);
+  v_eff_              = y.tail(3 * n);
+  for (std::size_t i = 0; i < kinematic_.size(); ++i) v_eff_.segment<3>(3 * kinematic_[i]) = kin_vel_[i];
+  const auto&         v = v_eff_;
   const ClothPhysics& ph = phys_;
   const double        inv_m = 1.0 / mass_;
   const std::size_t   ns = springs_.size();

@@ -105,8 +105,10 @@ class ClothModel {
   // Flat rest grid centred on the origin at height y (3n, row-major).
   Eigen::VectorXd flat_positions(double y) const;
 
-  // Kinematic particles (held by a picker): their velocity is prescribed, their acceleration 0.
-  void set_kinematic(std::span<const std::int32_t> ids);
+  // Kinematic particles (held by a picker) move at a prescribed velocity (m/s; zero if `vels` is
+  // empty): x' = vel, v' = 0, and every force sees vel, not the state's v (which goes stale while
+  // held). So a new picker velocity changes the rhs, not the state: no CVODE restart is needed.
+  void set_kinematic(std::span<const std::int32_t> ids, std::span<const Eigen::Vector3d> vels = {});
   bool is_kinematic(std::int32_t p) const;
   const std::vector<std::int32_t>& kinematic() const { return kinematic_; }
 
@@ -132,7 +134,7 @@ class ClothModel {
   }
   std::size_t num_self_pairs() const { return self_pairs_.size(); }
 
-  // ydot = f(t, y): xdot = v; vdot = F / m (0 for kinematic particles). y, ydot are [6n].
+  // ydot = f(t, y): xdot = v; vdot = F / m (kinematic particles: xdot = vel, vdot = 0). y, ydot are [6n].
   void rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<Eigen::VectorXd> ydot) const;
 
   // The preconditioner's view of -dF/dx and -dF/dv at y (springs exact but for the dashpots'
@@ -148,6 +150,8 @@ class ClothModel {
   std::vector<Spring>       springs_;
   std::vector<std::int32_t> kinematic_;
   std::vector<std::uint8_t> is_kin_;  // [n]
+  std::vector<Eigen::Vector3d> kin_vel_;  // [kinematic] prescribed velocities
+  mutable Eigen::VectorXd   v_eff_;   // [3n] rhs scratch: the state's v with kinematic velocities prescribed
   std::array<Sphere, 2>     spheres_;
   std::vector<std::array<std::int32_t, 2>> self_pairs_;
   std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor

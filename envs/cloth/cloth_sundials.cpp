@@ -34,10 +34,14 @@
 // the unknowns of the reduced SPD system and without the Schur elimination above; it also needs
 // an exact analytic Jacobian of the non-smooth friction and contact terms.
 //
-// Kinematic particles (held by a picker) have v' = 0 and a prescribed v: their rows of N are the
-// identity, so z_v = r_v there; the coupling of free neighbours to them moves to the right-hand
-// side. Discontinuities (a new pick, a new picker velocity) restart CVODE (CVodeReInit) and a
-// stop time at each frame end keeps CVODE from stepping across them.
+// Kinematic particles (held by a picker) have x' = a prescribed velocity and v' = 0, and the
+// forces on their neighbours use that velocity, not the state's v: their rows of N are the
+// identity and only their z_x couples to the free neighbours (through K). A new picker velocity
+// therefore changes the rhs, not the state, and needs no restart: the env sets CVODE's stop time
+// at the next env-step end (where velocities may change), so no step straddles the kink, and
+// frames in between are interpolated outputs (CVODE keeps its step size and history across
+// them). Only a new pick or a release (a state change) restarts CVODE (CVodeReInit). Measured:
+// envs/cloth/README.md, "Speed".
 //
 // All SUNDIALS callbacks are in this file. Each turns its N_Vectors into Eigen::Map views and
 // returns 0 on success, a positive code for a recoverable failure (non-finite state: CVODE retries
@@ -52,11 +56,15 @@
 #include <sunlinsol/sunlinsol_spgmr.h>
 
 #include <Eigen/Dense>
+#include <algorithm>
 #include <Eigen/SparseCholesky>
 #include <Eigen/SparseCore>
 #include <chrono>
+#include <limits>
 
 #include "common/error.h"
+#include "envs/cloth/line_cholesky.h"
+#include "envs/cloth/precond_linsol.h"
 
 namespace loom::envs::cloth {
 
@@ -83,8 +91,10 @@ struct ClothIntegrator::Impl {
   bool             ark  = false;     // Method::arkode_euler
   ARKodeButcherTable euler = nullptr;  // 1 stage: c = A = b = 1 (backward Euler)
   N_Vector         y_frame = nullptr;  // arkode_euler: state at the start of advance(), for a retry
+  double           t_stop  = std::numeric_limits<double>::quiet_NaN();  // CVODE's stop time (NaN: none set)
 
   // preconditioner data
+  Preconditioner                          kind = Preconditioner::sparse_ldlt;  // the one in use for this cloth
   JacobianPieces                          jp;
   double                                  gamma = 0.0;
   Eigen::SparseMatrix<double>             P;           // [3n, 3n] I + gC + g^2 K
@@ -92,6 +102,7 @@ struct ClothIntegrator::Impl {
   std::vector<std::int32_t>               spring_off;  // [springs, 2, 9] (i,j) then (j,i)
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>, Eigen::Lower> ldlt;
   std::vector<Eigen::Matrix3d>            diag_inv;    // block_jacobi: [n]
+  LineCholesky                            line;        // line_cholesky
   Eigen::VectorXd                         rhs, zv;     // [3n] scratch
   std::vector<Eigen::Matrix3d>            diag;        // [n] scratch: diagonal blocks of P
   std::vector<std::uint8_t>               coupled;     // [springs] off-diagonal blocks in P
@@ -121,13 +132,23 @@ struct Callbacks {
     const Map ym = as_map(y);
     if (!ym.allFinite()) return 1;
     self->model_.jacobian_pieces(t, ym, im.jp);
+    if (im.kind == Preconditioner::line_cholesky) {
+      // drop the negative transverse stiffness of compressed springs: P stays positive definite
+      for (std::size_t k = 0; k < im.jp.b.size(); ++k)
+        if (im.jp.b[k] < 0.0) {
+          im.jp.a_minus_b[k] += im.jp.b[k];
+          im.jp.b[k] = 0.0;
+        }
+    }
     *jcur = SUNTRUE;
     im.gamma = gamma;
     assemble(*self, gamma);
     int rc = 0;
-    if (self->cfg_.precond == Preconditioner::sparse_ldlt) {
+    if (im.kind == Preconditioner::sparse_ldlt) {
       im.ldlt.factorize(im.P);
       rc = im.ldlt.info() == Eigen::Success ? 0 : 1;
+    } else if (im.kind == Preconditioner::line_cholesky) {
+      rc = im.line.factorize() ? 0 : 1;
     }
     self->stats_.psetup_seconds += seconds_since(t0);
     return rc;
@@ -159,30 +180,24 @@ struct Callbacks {
       rhs.segment<3>(3 * springs[k].i) -= g * kd;
       rhs.segment<3>(3 * springs[k].j) += g * kd;
     }
-    // kinematic rows are the identity; their known z_v = r_v moves to the free neighbours' rhs
+    // kinematic rows of N are the identity (x' = prescribed vel, v' = 0): z = r there. Forces do
+    // not depend on a kinematic particle's state v, so only its z_x = r_x (already in the
+    // K r_x term above) reaches the free neighbours.
     for (std::int32_t p : m.kinematic()) rhs.segment<3>(3 * p) = rv.segment<3>(3 * p);
-    if (!m.kinematic().empty()) {
-      for (std::size_t k = 0; k < springs.size(); ++k) {
-        const std::int32_t i = springs[k].i, j = springs[k].j;
-        const bool         ki = m.is_kinematic(i), kj = m.is_kinematic(j);
-        if (ki == kj) continue;
-        const std::int32_t kin = ki ? i : j, fr = ki ? j : i;
-        const Vec3&        nr  = jp.n[k];
-        const Vec3         u   = rv.segment<3>(3 * kin);
-        const double       alpha = g * jp.c[k] + g * g * jp.a_minus_b[k];
-        rhs.segment<3>(3 * fr) += alpha * nr.dot(u) * nr + g * g * jp.b[k] * u;
-      }
-    }
 
     auto zv = zm.tail(3 * n);
-    if (self->cfg_.precond == Preconditioner::sparse_ldlt) {
+    if (im.kind == Preconditioner::sparse_ldlt) {
       im.zv = im.ldlt.solve(rhs);
       zv    = im.zv;
+    } else if (im.kind == Preconditioner::line_cholesky) {
+      im.line.solve(rhs, im.zv);
+      zv = im.zv;
     } else {
       for (std::int64_t p = 0; p < n; ++p)
         zv.segment<3>(3 * p) = im.diag_inv[static_cast<std::size_t>(p)] * rhs.segment<3>(3 * p);
     }
     zm.head(3 * n) = rx + g * zv;
+    for (std::int32_t p : m.kinematic()) zm.segment<3>(3 * p) = rx.segment<3>(3 * p);
     self->stats_.psolve_seconds += seconds_since(t0);
     return zm.allFinite() ? 0 : 1;
   }
@@ -197,8 +212,10 @@ struct Callbacks {
     const ClothModel& m  = self.model_;
     const auto&       jp = im.jp;
     const std::int64_t n = m.num_particles();
+    const bool        line = im.kind == Preconditioner::line_cholesky;
     double*           val = im.P.valuePtr();
-    std::fill(val, val + im.P.nonZeros(), 0.0);
+    if (line) im.line.set_zero();
+    else std::fill(val, val + im.P.nonZeros(), 0.0);
     auto& diag = im.diag;
     diag.resize(static_cast<std::size_t>(n));
     for (std::int64_t p = 0; p < n; ++p) {
@@ -215,6 +232,10 @@ struct Callbacks {
       diag[static_cast<std::size_t>(i)] += block;
       diag[static_cast<std::size_t>(j)] += block;
       if (ki || kj || !im.coupled[k]) continue;  // kinematic: on the rhs in psolve
+      if (line) {
+        im.line.set_pair(i, j, -block);
+        continue;
+      }
       const std::int32_t* off = &im.spring_off[k * 18];
       for (int e = 0; e < 9; ++e) {
         val[off[e]]     = -block(e / 3, e % 3);
@@ -222,12 +243,16 @@ struct Callbacks {
       }
     }
     for (std::int32_t p : m.kinematic()) diag[static_cast<std::size_t>(p)].setIdentity();
-    if (self.cfg_.precond == Preconditioner::block_jacobi) im.diag_inv.resize(static_cast<std::size_t>(n));
+    if (im.kind == Preconditioner::block_jacobi) im.diag_inv.resize(static_cast<std::size_t>(n));
     for (std::int64_t p = 0; p < n; ++p) {
-      const auto u   = static_cast<std::size_t>(p);
+      const auto u = static_cast<std::size_t>(p);
+      if (line) {
+        im.line.set_diag(static_cast<std::int32_t>(p), diag[u]);
+        continue;
+      }
       const auto* off = &im.diag_off[u * 9];
       for (int e = 0; e < 9; ++e) val[off[e]] = diag[u](e / 3, e % 3);
-      if (self.cfg_.precond == Preconditioner::block_jacobi) im.diag_inv[u] = diag[u].inverse();
+      if (im.kind == Preconditioner::block_jacobi) im.diag_inv[u] = diag[u].inverse();
     }
   }
 };
@@ -290,14 +315,19 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
     check_flag(CVodeSetMaxOrd(im.mem, cfg.max_order), "CVodeSetMaxOrd");
     check_flag(CVodeSetMaxNumSteps(im.mem, cfg.max_steps), "CVodeSetMaxNumSteps");
     check_flag(CVodeSetMaxNonlinIters(im.mem, cfg.max_newton), "CVodeSetMaxNonlinIters");
-    im.ls = SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx);
-    LOOM_CHECK(im.ls, "SUNLinSol_SPGMR failed");
+    im.ls = cfg.krylov ? SUNLinSol_SPGMR(im.y, SUN_PREC_LEFT, cfg.krylov_dim, im.ctx) : make_precond_linsol(im.ctx);
+    LOOM_CHECK(im.ls, "cannot create the CVODE linear solver");
     check_flag(CVodeSetLinearSolver(im.mem, im.ls, nullptr), "CVodeSetLinearSolver");
     check_flag(CVodeSetPreconditioner(im.mem, Callbacks::psetup, Callbacks::psolve), "CVodeSetPreconditioner");
     check_flag(CVodeSetLSetupFrequency(im.mem, cfg.lsetup_every), "CVodeSetLSetupFrequency");
     check_flag(CVodeSetDeltaGammaMaxLSetup(im.mem, cfg.dgamma_max), "CVodeSetDeltaGammaMaxLSetup");
-    check_flag(SUNLinSol_SPGMRSetGSType(im.ls, SUN_CLASSICAL_GS), "SUNLinSol_SPGMRSetGSType");
+    if (cfg.krylov) check_flag(SUNLinSol_SPGMRSetGSType(im.ls, SUN_CLASSICAL_GS), "SUNLinSol_SPGMRSetGSType");
   }
+
+  im.kind = cfg.precond;
+  if (im.kind == Preconditioner::line_cholesky && std::min(model.dimx(), model.dimy()) > cfg.line_max_side)
+    im.kind = Preconditioner::sparse_ldlt;
+  if (im.kind == Preconditioner::line_cholesky) im.line.init(model.dimx(), model.dimy());
 
   // Fixed sparsity of the reduced system: 3x3 diagonal blocks plus both off-diagonal blocks of
   // every spring. Value offsets are found once so assembly writes straight into the matrix.
@@ -312,6 +342,8 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
   for (std::size_t k = 0; k < springs.size(); ++k) {
     const Spring& s = springs[k];
     im.coupled[k] = cfg.precond_bend || s.kind != SpringKind::bend;
+    if (im.kind == Preconditioner::line_cholesky)  // only the same or the next line (bend springs may skip one)
+      im.coupled[k] = im.coupled[k] && std::abs(im.line.line_of(s.i) - im.line.line_of(s.j)) <= 1;
     if (!im.coupled[k]) continue;
     block(s.i, s.j);
     block(s.j, s.i);
@@ -332,7 +364,7 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
       im.spring_off[18 * k + static_cast<std::size_t>(e)]     = off(3 * springs[k].i + e / 3, 3 * springs[k].j + e % 3);
       im.spring_off[18 * k + 9 + static_cast<std::size_t>(e)] = off(3 * springs[k].j + e / 3, 3 * springs[k].i + e % 3);
     }
-  if (cfg.precond == Preconditioner::sparse_ldlt) {
+  if (im.kind == Preconditioner::sparse_ldlt) {
     im.ldlt.analyzePattern(im.P);
   }
   im.rhs.resize(3 * n);
@@ -401,12 +433,13 @@ void ClothIntegrator::restart(double t) {
     check_flag(CVodeSetInitStep(impl_->mem, 0.0), "CVodeSetInitStep");
   since_init_ = {};
   check_flag(CVodeReInit(impl_->mem, t, impl_->y), "CVodeReInit");
+  impl_->t_stop = std::numeric_limits<double>::quiet_NaN();  // set it again
   last_error_.clear();
   t_ = t;
   ++stats_.reinits;
 }
 
-bool ClothIntegrator::advance(double t_end) {
+bool ClothIntegrator::advance(double t_end, double t_stop) {
   auto&      im = *impl_;
   const auto t0 = std::chrono::steady_clock::now();
   if (im.ark) {
@@ -437,7 +470,15 @@ bool ClothIntegrator::advance(double t_end) {
     }
     return true;
   }
-  check_flag(CVodeSetStopTime(im.mem, t_end), "CVodeSetStopTime");
+  // a stop time is set once per value, and only ahead of CVODE's own time (which may already be
+  // past t_end, up to the previous stop)
+  t_stop = std::max(t_end, t_stop);
+  if (t_stop != im.t_stop) {
+    sunrealtype tn = t_;
+    CVodeGetCurrentTime(im.mem, &tn);
+    if (t_stop > tn) check_flag(CVodeSetStopTime(im.mem, t_stop), "CVodeSetStopTime");
+    im.t_stop = t_stop;
+  }
   sunrealtype tret = t_;
   const int   flag = CVode(im.mem, t_end, im.y, &tret, CV_NORMAL);
   stats_.cvode_seconds += seconds_since(t0);

@@ -11,7 +11,11 @@
 
 namespace loom::envs::cloth {
 
-enum class Preconditioner { block_jacobi, sparse_ldlt };
+// line_cholesky: the exact reduced system by a dense block-tridiagonal Cholesky over grid lines
+// (line_cholesky.h), used while the cloth's shorter side has at most line_max_side particles, else
+// sparse_ldlt. Its spring blocks drop the negative transverse stiffness of compressed springs so
+// P is positive definite.
+enum class Preconditioner { block_jacobi, sparse_ldlt, line_cholesky };
 
 // cvode_bdf: CVODE's adaptive BDF (order <= max_order) with local error control (the default).
 // arkode_euler: ARKODE's ARKStep with a one-stage DIRK (backward Euler) at a fixed step of
@@ -32,9 +36,11 @@ struct IntegratorConfig {
   double         atol_v        = 1e-2;   // m/s, absolute tolerance on velocities
   int            max_order     = 2;      // BDF order cap: BDF1-2 are A-stable (undamped springs)
   int            max_steps     = 400;    // CVODE steps per frame before reporting a failure
+  bool           krylov        = false;  // SPGMR; false: one preconditioner solve per Newton iteration (precond_linsol.h)
   int            krylov_dim    = 20;     // SPGMR Krylov subspace size
-  Preconditioner precond       = Preconditioner::sparse_ldlt;
-  long           lsetup_every  = 20;     // CVODE steps between preconditioner setups (at most)
+  Preconditioner precond       = Preconditioner::line_cholesky;
+  int            line_max_side = 48;     // line_cholesky: larger cloths (softgym) use sparse_ldlt
+  long           lsetup_every  = 6;      // CVODE steps between preconditioner setups (at most)
   double         dgamma_max    = 0.3;    // relative change of gamma that forces a setup
   bool           precond_bend  = false;  // bend springs in the LDLT pattern (else lumped on the diagonal)
   bool           reuse_step    = false;  // restart() starts from the last step size (else CVODE's estimate)
@@ -64,9 +70,11 @@ class ClothIntegrator {
   // teleported particle, a changed kinematic velocity, a new pick).
   void restart(double t);
 
-  // Integrates to t_end, never stepping past it (arkode_euler: in `substeps` equal steps). Returns true on success; on failure, the
-  // CVODE message is in last_error().
-  bool advance(double t_end);
+  // Integrates to t_end and never steps past t_stop (>= t_end; CVODE may step beyond t_end and
+  // interpolates state() there; arkode_euler: `substeps` equal steps to t_end). Returns true on
+  // success; on failure, the CVODE message is in last_error().
+  bool advance(double t_end, double t_stop);
+  bool advance(double t_end) { return advance(t_end, t_end); }
 
   const IntegratorStats& stats();
 

@@ -3,20 +3,26 @@
 // are the measurements that justify the constants in ClothPhysics (envs/cloth/README.md).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "envs/cloth/cloth_model.h"
 #include "envs/cloth/cloth_sundials.h"
+#include "envs/cloth/line_cholesky.h"
 
 namespace loom::envs::cloth {
 namespace {
 
 IntegratorConfig test_integrator() {
   IntegratorConfig c;
-  if (const char* p = std::getenv("CLOTH_PRECOND")) c.precond = std::string(p) == "bj" ? Preconditioner::block_jacobi : Preconditioner::sparse_ldlt;
+  if (const char* p = std::getenv("CLOTH_PRECOND"))
+    c.precond = std::string(p) == "bj" ? Preconditioner::block_jacobi
+                : std::string(p) == "ldlt" ? Preconditioner::sparse_ldlt : Preconditioner::line_cholesky;
   if (const char* p = std::getenv("CLOTH_LSETUP")) c.lsetup_every = std::atol(p);
   if (const char* p = std::getenv("CLOTH_DGMAX")) c.dgamma_max = std::atof(p);
   if (std::getenv("CLOTH_BEND")) c.precond_bend = true;
@@ -179,6 +185,7 @@ TEST(ClothPhysics, ContactForceIsSmooth) {
 TEST(ClothSundials, PreconditionerInvertsTheNewtonMatrix) {
   ClothModel m(9, 7, 0.0125, {});
   IntegratorConfig icfg;
+  icfg.precond      = Preconditioner::sparse_ldlt;
   icfg.precond_bend = true;  // exact: bend springs in the pattern too
   ClothIntegrator integ(m, icfg);
   auto y = integ.state();
@@ -204,6 +211,87 @@ TEST(ClothSundials, PreconditionerInvertsTheNewtonMatrix) {
     const double          err = norm2(z - z0) / norm2(z0);
     std::printf("gamma %g: |P^-1 N z0 - z0| / |z0| = %.2e\n", gamma, err);
     EXPECT_LT(err, 1e-2);  // the rest: dashpots' geometric terms, left out
+  }
+}
+
+}  // namespace
+}  // namespace loom::envs::cloth
+
+namespace loom::envs::cloth {
+namespace {
+
+// The block-tridiagonal Cholesky against a dense LLT of the same matrix: a random symmetric
+// positive definite matrix with the grid's pattern (3x3 blocks between each particle and its
+// stretch/shear neighbours), for both orientations (lines = rows, lines = columns).
+TEST(LineCholesky, SolvesLikeADenseCholesky) {
+  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}}) {
+    const int       n = dimx * dimy;
+    std::srand(11);
+    Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * n, 3 * n);
+    LineCholesky    lc;
+    lc.init(dimx, dimy);
+    lc.set_zero();
+    auto pair_block = [&](int p, int q) {
+      const Eigen::Matrix3d b = 0.3 * Eigen::Matrix3d::Random();
+      a.block<3, 3>(3 * p, 3 * q) = b;
+      a.block<3, 3>(3 * q, 3 * p) = b.transpose();
+      lc.set_pair(p, q, b);
+    };
+    for (int r = 0; r < dimy; ++r)
+      for (int c = 0; c < dimx; ++c) {
+        const int p = r * dimx + c;
+        if (c > 0) pair_block(p, p - 1);
+        if (r > 0) pair_block(p, p - dimx);
+        if (r > 0 && c > 0) pair_block(p, p - dimx - 1);
+        if (r > 0 && c + 1 < dimx) pair_block(p, p - dimx + 1);
+      }
+    for (int p = 0; p < n; ++p) {  // diagonally dominant: positive definite
+      const Eigen::Matrix3d s = Eigen::Matrix3d::Random();
+      const Eigen::Matrix3d d = 8.0 * Eigen::Matrix3d::Identity() + 0.1 * (s + s.transpose());
+      a.block<3, 3>(3 * p, 3 * p) = d;
+      lc.set_diag(p, d);
+    }
+    ASSERT_TRUE(lc.factorize());
+    const Eigen::VectorXd b = Eigen::VectorXd::Random(3 * n);
+    Eigen::VectorXd       x;
+    lc.solve(b, x);
+    const Eigen::VectorXd xd  = a.llt().solve(b);
+    const double          err = norm2(x - xd) / norm2(xd);
+    std::printf("%dx%d: |x - x_dense| / |x_dense| = %.2e\n", dimx, dimy, err);
+    EXPECT_LT(err, 1e-12);
+  }
+  // not positive definite: reported, not a crash
+  LineCholesky lc;
+  lc.init(2, 2);
+  lc.set_zero();
+  for (int p = 0; p < 4; ++p) lc.set_diag(p, -Eigen::Matrix3d::Identity());
+  EXPECT_FALSE(lc.factorize());
+}
+
+// On a cloth with every spring in tension (nothing for line_cholesky to clamp) and bend springs
+// lumped in both, the line Cholesky and Eigen's sparse LDLT precondition with the same matrix.
+TEST(ClothSundials, LineCholeskyAndSparseLdltAgree) {
+  for (const auto& [dimx, dimy] : {std::pair{6, 9}, std::pair{9, 6}}) {
+    ClothModel m(dimx, dimy, 0.025, {});
+    std::srand(5);
+    const auto      n = m.num_particles();
+    Eigen::VectorXd y0(6 * n);
+    y0.head(3 * n) = 1.01 * m.flat_positions(0.3);  // stretched 1%: all springs in tension
+    y0.tail(3 * n) = 1e-2 * Eigen::VectorXd::Random(3 * n);
+    const std::vector<std::int32_t> held{0, 4};
+    m.set_kinematic(held);
+    const Eigen::VectorXd r = Eigen::VectorXd::Random(6 * n);
+    Eigen::VectorXd       z[2];
+    for (int k = 0; k < 2; ++k) {
+      IntegratorConfig icfg;
+      icfg.precond = k == 0 ? Preconditioner::line_cholesky : Preconditioner::sparse_ldlt;
+      ClothIntegrator integ(m, icfg);
+      integ.state() = y0;
+      z[k]          = integ.apply_preconditioner(0.0, 2e-3, r);
+    }
+    const double err = norm2(z[0] - z[1]) / norm2(z[1]);
+    std::printf("%dx%d: |z_line - z_ldlt| / |z_ldlt| = %.2e\n", dimx, dimy, err);
+    EXPECT_LT(err, 1e-9);
   }
 }
 

@@ -1,0 +1,86 @@
+#include "envs/cloth/line_cholesky.h"
+
+#include "common/error.h"
+
+namespace loom::envs::cloth {
+
+void LineCholesky::init(int dimx, int dimy) {
+  LOOM_CHECK(dimx >= 1 && dimy >= 1, "LineCholesky grid must be at least 1x1, got {}x{}", dimx, dimy);
+  dimx_           = dimx;
+  dimy_           = dimy;
+  rows_are_lines_ = dimx <= dimy;
+  w_              = rows_are_lines_ ? dimx : dimy;
+  nl_             = rows_are_lines_ ? dimy : dimx;
+  const int m     = 3 * w_;
+  d_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
+  b_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
+  ct_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
+  y_.resize(3 * static_cast<Eigen::Index>(dimx) * dimy);
+  t_.resize(m);
+}
+
+void LineCholesky::set_zero() {
+  for (auto& d : d_) d.setZero();
+  for (auto& b : b_) b.setZero();
+}
+
+void LineCholesky::set_diag(std::int32_t p, const Eigen::Matrix3d& b) {
+  const int i = 3 * index_in_line(p);
+  d_[static_cast<std::size_t>(line_of(p))].block<3, 3>(i, i) = b;
+}
+
+void LineCholesky::set_pair(std::int32_t p, std::int32_t q, const Eigen::Matrix3d& b) {
+  const int lp = line_of(p), lq = line_of(q), ip = 3 * index_in_line(p), iq = 3 * index_in_line(q);
+  if (lp == lq) {
+    auto& d = d_[static_cast<std::size_t>(lp)];
+    d.block<3, 3>(ip, iq) = b;
+    d.block<3, 3>(iq, ip) = b.transpose();
+  } else if (lp == lq + 1) {
+    b_[static_cast<std::size_t>(lp)].block<3, 3>(ip, iq) = b;
+  } else {
+    LOOM_CHECK(lq == lp + 1, "LineCholesky: particles {} and {} are not in the same or adjacent lines", p, q);
+    b_[static_cast<std::size_t>(lq)].block<3, 3>(iq, ip) = b.transpose();
+  }
+}
+
+bool LineCholesky::factorize() {
+  // Line by line: L_l L_l^T = D_l - C_l C_l^T with C_l = B_l L_{l-1}^-T, kept transposed as ct_[l]
+  // (= L_{l-1}^-1 B_l^T) so both the rank update and the solves read it column-wise.
+  for (int l = 0; l < nl_; ++l) {
+    auto& d = d_[static_cast<std::size_t>(l)];
+    if (l > 0) d.selfadjointView<Eigen::Lower>().rankUpdate(ct_[static_cast<std::size_t>(l)].transpose(), -1.0);
+    Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>, Eigen::Lower> llt(d);  // in place: d's lower triangle becomes L_l
+    if (llt.info() != Eigen::Success) return false;
+    if (l + 1 < nl_) {
+      auto& ct = ct_[static_cast<std::size_t>(l + 1)];
+      ct       = b_[static_cast<std::size_t>(l + 1)].transpose();
+      d.triangularView<Eigen::Lower>().solveInPlace(ct);
+    }
+  }
+  return true;
+}
+
+void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
+  const int          m = 3 * w_;
+  const std::int32_t n = dimx_ * dimy_;
+  for (std::int32_t p = 0; p < n; ++p) y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p))) = b.segment<3>(3 * p);
+  // forward: L_l y_l = b_l - C_l y_{l-1}
+  for (int l = 0; l < nl_; ++l) {
+    auto yl = y_.segment(static_cast<Eigen::Index>(l) * m, m);
+    if (l > 0) yl.noalias() -= ct_[static_cast<std::size_t>(l)].transpose() * y_.segment(static_cast<Eigen::Index>(l - 1) * m, m);
+    d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().solveInPlace(yl);
+  }
+  // backward: L_l^T x_l = y_l - C_{l+1}^T x_{l+1}
+  for (int l = nl_ - 1; l >= 0; --l) {
+    auto yl = y_.segment(static_cast<Eigen::Index>(l) * m, m);
+    if (l + 1 < nl_) {
+      t_.noalias() = ct_[static_cast<std::size_t>(l + 1)] * y_.segment(static_cast<Eigen::Index>(l + 1) * m, m);
+      yl -= t_;
+    }
+    d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().transpose().solveInPlace(yl);
+  }
+  x.resize(3 * n);
+  for (std::int32_t p = 0; p < n; ++p) x.segment<3>(3 * p) = y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p)));
+}
+
+}  // namespace loom::envs::cloth
