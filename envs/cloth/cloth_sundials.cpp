@@ -20,10 +20,16 @@
 // not mind, and clamping their transverse stiffness measurably did not reduce the Krylov
 // iterations). The preconditioner solves exactly that reduced system, built from the spring
 // grid's sparsity (contacts lumped onto 3x3 diagonal blocks so the pattern never changes) with one
-// of two solvers:
+// of three solvers:
+//   line_cholesky - dense block-tridiagonal Cholesky over grid lines (line_cholesky.h), the default
+//                  while the shorter side has <= line_max_side particles (compressed springs'
+//                  negative transverse stiffness dropped, so P is positive definite);
 //   sparse_ldlt  - Eigen's SimplicialLDLT with AMD ordering; pattern analysed once per cloth,
 //                  refactorized at each CVODE preconditioner setup (new gamma or Jacobian);
 //   block_jacobi - the 3x3 diagonal blocks only (cheap, but many more Krylov iterations).
+// By default (krylov = false) there is no Krylov solver: CVODE's Newton iteration solves with P
+// itself (precond_linsol.h), one psolve per iteration; with krylov = true SPGMR is preconditioned
+// by P (the paragraph below).
 // Bend springs are lumped onto the diagonal (precond_bend = false): they are 1e4 times softer
 // than stretch springs and widen the stencil, i.e. the fill of the factor.
 // SPGMR (with CVODE's difference-quotient J*v, so the true Jacobian including friction and
