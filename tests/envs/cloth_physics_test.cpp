@@ -220,7 +220,30 @@ TEST(ClothSundials, PreconditionerInvertsTheNewtonMatrix) {
 namespace loom::envs::cloth {
 namespace {
 
-// The block-tridiagonal Cholesky against a dense LLT of the same matrix: a random symmetric
+// Textbook dense Cholesky solve by plain loops (independent of Eigen's blocked kernels, whose
+// AVX-512 GEMM trips a GCC 12 -Wmaybe-uninitialized false positive under -march=native).
+Eigen::VectorXd dense_cholesky_solve(Eigen::MatrixXd a, Eigen::VectorXd b) {
+  const Eigen::Index n = a.rows();
+  for (Eigen::Index j = 0; j < n; ++j) {
+    for (Eigen::Index k = 0; k < j; ++k) a(j, j) -= a(j, k) * a(j, k);
+    a(j, j) = std::sqrt(a(j, j));
+    for (Eigen::Index i = j + 1; i < n; ++i) {
+      for (Eigen::Index k = 0; k < j; ++k) a(i, j) -= a(i, k) * a(j, k);
+      a(i, j) /= a(j, j);
+    }
+  }
+  for (Eigen::Index i = 0; i < n; ++i) {  // L y = b
+    for (Eigen::Index k = 0; k < i; ++k) b[i] -= a(i, k) * b[k];
+    b[i] /= a(i, i);
+  }
+  for (Eigen::Index i = n - 1; i >= 0; --i) {  // L^T x = y
+    for (Eigen::Index k = i + 1; k < n; ++k) b[i] -= a(k, i) * b[k];
+    b[i] /= a(i, i);
+  }
+  return b;
+}
+
+// The block-tridiagonal Cholesky against a dense Cholesky of the same matrix: a random symmetric
 // positive definite matrix with the grid's pattern (3x3 blocks between each particle and its
 // stretch/shear neighbours), for both orientations (lines = rows, lines = columns).
 TEST(LineCholesky, SolvesLikeADenseCholesky) {
@@ -255,7 +278,7 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
     const Eigen::VectorXd b = Eigen::VectorXd::Random(3 * n);
     Eigen::VectorXd       x;
     lc.solve(b, x);
-    const Eigen::VectorXd xd  = a.llt().solve(b);
+    const Eigen::VectorXd xd  = dense_cholesky_solve(a, b);
     const double          err = norm2(x - xd) / norm2(xd);
     std::printf("%dx%d: |x - x_dense| / |x_dense| = %.2e\n", dimx, dimy, err);
     EXPECT_LT(err, 1e-12);
