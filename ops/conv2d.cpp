@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "ops/binary.h"
+#include "ops/conv2d_dnnl.h"
 #include "ops/gemm.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
@@ -34,6 +35,11 @@ std::int64_t chunk_images(const Geo& g) { return std::min(g.b, std::max<std::int
 
 // a 1x1, stride-1, unpadded conv's im2col matrix is the image itself
 bool pointwise(const Geo& g) { return g.kh == 1 && g.kw == 1 && g.s == 1 && g.p == 0; }
+
+// oneDNN's direct kernels (ops/conv2d_dnnl.h) take every kernel larger than 1x1 unless the build
+// turns them off (CMake LOOM_DNNL_CONV=OFF); a 1x1 convolution is a GEMM on the image here
+bool use_dnnl(const Geo& g) { return LOOM_DNNL_CONV && g.kh * g.kw > 1; }
+dnnl_conv::ConvGeometry dnnl_geo(const Geo& g) { return {g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.s, g.p}; }
 
 // the output columns ow whose input column iw = ow*s - p + j lies inside [0, W): [lo, hi)
 struct Span {
@@ -124,6 +130,7 @@ void conv2d_ref(const KernelCtx& c) {
 // NCHW (with nb = 1 the GEMM writes y_b directly, and a pointwise conv skips im2col)
 void conv2d_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
+  if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::forward, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
   c.par.for_range((g.b + nb - 1) / nb, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
@@ -147,10 +154,18 @@ void conv2d_fast(const KernelCtx& c) {
   });
 }
 
+Geo conv2d_geo(const graph::Graph& gr, const graph::Node& n) {
+  return geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv2dAttrs>());
+}
 std::int64_t conv2d_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Geo          g  = geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv2dAttrs>());
+  const Geo g = conv2d_geo(gr, n);
+  if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::forward, dnnl_geo(g));
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
+}
+std::int64_t conv2d_shared(const graph::Graph& gr, const graph::Node& n) {
+  const Geo g = conv2d_geo(gr, n);
+  return use_dnnl(g) ? dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::forward, dnnl_geo(g)) : 0;
 }
 
 void conv2d_backward(graph::BackwardCtx& c) {
@@ -186,6 +201,7 @@ void conv2d_dx_ref(const KernelCtx& c) {
 // per chunk: dy gathered to [Co, nb*Ho*Wo] (in place for nb = 1), cols = W^T dy, col2im per image
 void conv2d_dx_fast(const KernelCtx& c) {
   const Geo          g  = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
+  if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_data, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
   c.par.for_range((g.b + nb - 1) / nb, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
@@ -215,10 +231,18 @@ void conv2d_dx_fast(const KernelCtx& c) {
   });
 }
 
+Geo conv2d_dx_geo(const graph::Graph& gr, const graph::Node& n) {
+  return geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv2dAttrs>());
+}
 std::int64_t conv2d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Geo          g  = geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv2dAttrs>());
+  const Geo g = conv2d_dx_geo(gr, n);
+  if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::backward_data, dnnl_geo(g));
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
+}
+std::int64_t conv2d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
+  const Geo g = conv2d_dx_geo(gr, n);
+  return use_dnnl(g) ? dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::backward_data, dnnl_geo(g)) : 0;
 }
 
 // z = A_w^T u  =>  du = A_w dz = conv2d(dz, w),  dw = conv2d_dw(u, dz)
@@ -263,6 +287,7 @@ std::int64_t dw_step_images(const Geo& g) { return std::clamp<std::int64_t>(kDwI
 // element, steps summed in order -- and finally dw[:, block] = dwt^T
 void conv2d_dw_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv2dAttrs>());
+  if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_weights, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t hw = g.hw(), cik = g.cik(), blk_w = dw_block(g), step = dw_step_images(g);
   float*             dyt = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {
@@ -293,11 +318,17 @@ void conv2d_dw_fast(const KernelCtx& c) {
   });
 }
 
+Geo conv2d_dw_geo(const graph::Graph& gr, const graph::Node& n) {
+  return geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv2dAttrs>());
+}
 std::int64_t conv2d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv2dAttrs>());
+  const Geo g = conv2d_dw_geo(gr, n);
+  if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::backward_weights, dnnl_geo(g));
   return dw_block(g) * (dw_step_images(g) * g.hw() + g.co);
 }
 std::int64_t conv2d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
+  const Geo g = conv2d_dw_geo(gr, n);
+  if (use_dnnl(g)) return dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::backward_weights, dnnl_geo(g));
   return gr.node(n.inputs[0]).shape.numel();  // dyt [B*Ho*Wo, Co]
 }
 
@@ -367,8 +398,9 @@ Tensor conv2d(const graph::Scope& s, Tensor x, int out, int k, const Conv2dDef& 
   return y;
 }
 
-const graph::OpDef conv2d_op    = {"conv2d", conv2d_ref, conv2d_fast, conv2d_backward, conv2d_scratch};
-const graph::OpDef conv2d_dx_op = {"conv2d_dx", conv2d_dx_ref, conv2d_dx_fast, conv2d_dx_backward, conv2d_dx_scratch};
+const graph::OpDef conv2d_op    = {"conv2d", conv2d_ref, conv2d_fast, conv2d_backward, conv2d_scratch, false, conv2d_shared};
+const graph::OpDef conv2d_dx_op = {"conv2d_dx", conv2d_dx_ref, conv2d_dx_fast, conv2d_dx_backward, conv2d_dx_scratch,
+                                   false, conv2d_dx_shared};
 const graph::OpDef conv2d_dw_op = {"conv2d_dw", conv2d_dw_ref, conv2d_dw_fast, conv2d_dw_backward, conv2d_dw_scratch,
                                    false, conv2d_dw_shared};
 

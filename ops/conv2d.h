@@ -5,8 +5,10 @@
 //   conv2d_dw(dy, x, KH, KW, s, p): dy, x [B, Ci, H, W] -> dw [Co, Ci, KH, KW] (adjoint in w)
 // The same stride and padding apply to both spatial axes (all ResNet convs are so).
 //
-// Fast kernels: im2col into per-worker planner scratch + Eigen GEMM (single-threaded inside one
-// work item), work items fixed by the shapes so bits do not depend on threads:
+// Fast kernels: every kernel larger than 1x1 runs on oneDNN's direct convolutions, in batch chunks
+// fixed by the shapes (ops/conv2d_dnnl.h; CMake LOOM_DNNL_CONV=OFF turns them off). 1x1 kernels,
+// and all kernels in such a build, use im2col into per-worker planner scratch + a GEMM
+// (single-threaded inside one work item), work items fixed by the shapes so bits do not depend on threads:
 //   conv2d, conv2d_dx: one chunk of nb images per item, nb = ceil(144 / (Ho*Wo)) so that even
 //                      the 3x3 maps of ResNet's last stage give a GEMM at least 144 columns wide;
 //                      with nb = 1 the GEMM writes straight into y (NCHW is [Co, Ho*Wo] per image);

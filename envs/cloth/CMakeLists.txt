@@ -13,6 +13,9 @@ add_library(loom_cloth STATIC
 target_link_libraries(loom_cloth
   PUBLIC loom_common Eigen3::Eigen
   PRIVATE SUNDIALS::cvode SUNDIALS::arkode SUNDIALS::nvecserial SUNDIALS::sunlinsolspgmr loom_warnings)
+# the same false GCC 12 -Wmaybe-uninitialized inside avx512fintrin.h as in ops/ (Eigen's AVX-512
+# reductions inlined at -O3 -march=native; release builds only)
+target_compile_options(loom_cloth PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
 
 # Benchmark / stress program (not a test): see envs/cloth/README.md for the commands.
 add_executable(loom_cloth_bench cloth_bench.cpp)

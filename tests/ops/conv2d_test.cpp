@@ -62,10 +62,27 @@ TEST(Conv2d, ChunkedBatchesAndBlocksMatchRefAndSplit) {
 }
 
 TEST(Conv2d, DwBatchStepsMatchRefAndSplit) {  // 130x64 outputs: > 4096 inner columns per image, 3 steps
-  const OpCase c{.inputs = {{{3, 2, 130, 64}}, {{3, 3, 130, 64}}},
-                 .build  = [](const std::vector<Tensor>& x) { return ops::conv2d_dw(x[0], x[1], 3, 3, 1, 1); }};
+  // each dw element sums 25k products: oneDNN's single-accumulator float sum drifts ~5e-6 (relative)
+  // from the double-accumulated reference
+  const OpCase c{.inputs   = {{{3, 2, 130, 64}}, {{3, 3, 130, 64}}},
+                 .build    = [](const std::vector<Tensor>& x) { return ops::conv2d_dw(x[0], x[1], 3, 3, 1, 1); },
+                 .fast_tol = 1e-5f};
   check_fast_matches_ref(c);
   check_split_invariance(c);
+}
+
+TEST(Conv2d, BatchChunksWithATailMatchRefAndSplit) {
+  // 70 images: oneDNN's path runs chunks of 32, 32 and 6 (two primitives, three partial weight
+  // gradients summed in order); 20 input channels are not a multiple of the 16-lane blocks
+  for (const OpCase& c : {OpCase{.inputs = {{{70, 20, 5, 5}}, {{6, 20, 3, 3}}},
+                                 .build  = [](const std::vector<Tensor>& x) { return ops::conv2d(x[0], x[1], 1, 1); }},
+                          OpCase{.inputs = {{{70, 6, 3, 3}}, {{6, 20, 3, 3}}},
+                                 .build  = [](const std::vector<Tensor>& x) { return ops::conv2d_dx(x[0], x[1], 5, 5, 2, 1); }},
+                          OpCase{.inputs = {{{70, 6, 5, 5}}, {{70, 20, 5, 5}}},
+                                 .build  = [](const std::vector<Tensor>& x) { return ops::conv2d_dw(x[0], x[1], 3, 3, 1, 1); }}}) {
+    check_fast_matches_ref(c);
+    check_split_invariance(c);
+  }
 }
 
 TEST(Conv2d, LargeChannelCountsMatchRef) {  // Eigen's GEMM blocking paths
