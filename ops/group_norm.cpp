@@ -67,14 +67,17 @@ struct Affine {
   const float* w_of(std::int64_t group) const { return w ? w + group % groups * channels_per_group : nullptr; }
   const float* b_of(std::int64_t group) const { return b ? b + group % groups * channels_per_group : nullptr; }
 };
-Affine affine_of(const KernelCtx& c, int groups) {
+// x_at: which input is x; w_at / b_at: the affine weight and bias inputs (b_at < 0: none)
+Affine affine_inputs(const KernelCtx& c, int groups, int x_at, int w_at, int b_at) {
   Affine a;
   if (c.node.inputs.size() < 3) return a;
-  const Shape& x = in_shape(c, 0);
-  a.w = in(c, 1), a.b = in(c, 2), a.groups = groups, a.channels_per_group = x[1] / groups;
+  const Shape& x = in_shape(c, x_at);
+  a.w = in(c, w_at), a.b = b_at >= 0 ? in(c, b_at) : nullptr, a.groups = groups, a.channels_per_group = x[1] / groups;
   a.spatial = x.numel() / (x[0] * x[1]);
   return a;
 }
+// group_norm's inputs: x, then optionally weight and bias
+Affine affine_of(const KernelCtx& c, int groups) { return affine_inputs(c, groups, 0, 1, 2); }
 
 // w: the group's first channel's affine weight (nullptr: none). dy w is first written into dx (the
 // same float products mul(dy, w) would store) and the rest reads it from there: each element's
@@ -151,14 +154,8 @@ void group_norm_rule(graph::BackwardCtx& c) {
   if (c.need(2)) c.set(2, reshape(slice(grads, 0, 1, 1), {x.dim(1)}));
 }
 
-// inputs dy, x and optionally the affine weight w [C]
-Affine backward_affine_of(const KernelCtx& c, int groups) {
-  Affine a;
-  if (c.node.inputs.size() < 3) return a;
-  const Shape& x = in_shape(c, 1);
-  a.w = in(c, 2), a.groups = groups, a.channels_per_group = x[1] / groups, a.spatial = x.numel() / (x[0] * x[1]);
-  return a;
-}
+// group_norm_backward's inputs: dy, x and optionally the affine weight w [C]
+Affine backward_affine_of(const KernelCtx& c, int groups) { return affine_inputs(c, groups, 1, 2, -1); }
 
 void group_norm_backward_ref(const KernelCtx& c) {
   const auto&  a  = c.node.attr<GroupNormAttrs>();
@@ -222,7 +219,7 @@ void group_norm_param_grads_fast(const KernelCtx& c) {
 
 std::int64_t group_norm_param_grads_shared(const graph::Graph& gr, const graph::Node& n) {
   const Shape& x = gr.node(n.inputs[1]).shape;
-  return 2 * (x[0] * 2 * x[1]) + 2;  // [B, 2C] doubles, +2 floats for 8-byte alignment slack
+  return 2 * (x[0] * 2 * x[1]);  // [B, 2C] doubles (the arena aligns scratch to 64 bytes)
 }
 
 }  // namespace
