@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 #include "ops/binary.h"
@@ -56,6 +57,31 @@ std::int64_t argmax_inner(const float* xp, std::int64_t w, std::int64_t h0, std:
   return best;
 }
 
+// The first maxima of the windows (oh, ow0 .. ow0+n-1) of one output row, all wholly inside the
+// plane, for a K x K kernel at stride S: argmax_inner()'s scan order and tie/NaN rule, but one tap
+// at a time across the n columns, so the compiler vectorizes over ow (the scalar scan is a chain
+// of dependent selects per output: the ResNet's stem pool took ~8 % of an image training step)
+template <int K, int S>
+void argmax_inner_row(const float* xp, std::int64_t w, std::int64_t h0, std::int64_t w0, std::int64_t n, std::int32_t* best,
+                      float* v) {
+  const auto first = static_cast<std::int32_t>(h0 * w + w0);
+  for (std::int64_t q = 0; q < n; ++q) {
+    best[q] = first + static_cast<std::int32_t>(q * S);
+    v[q]    = xp[first + q * S];
+  }
+  for (int i = 0; i < K; ++i)
+    for (int j = (i == 0 ? 1 : 0); j < K; ++j) {
+      const auto   base = static_cast<std::int32_t>((h0 + i) * w + (w0 + j));
+      const float* row  = xp + base;
+      for (std::int64_t q = 0; q < n; ++q) {
+        const float t    = row[q * S];
+        const bool  take = (t > v[q]) | (t != t);
+        best[q]          = take ? base + static_cast<std::int32_t>(q * S) : best[q];
+        v[q]             = take ? t : v[q];
+      }
+    }
+}
+
 // the output rows/columns whose windows lie wholly inside the plane: [lo, hi)
 struct Span {
   std::int64_t lo, hi;
@@ -66,16 +92,34 @@ Span inner_outputs(std::int64_t n_in, std::int64_t n_out, const Geo& g) {
   return {lo, hi};
 }
 
-// calls f(oh, ow, index of the window's first maximum) for every output of the plane
+constexpr std::int64_t kRowBlock = 64;  // inner columns per argmax_inner_row call
+
+// calls f(oh, ow, index of the window's first maximum) for every output of the plane, in row-major
+// output order (the backward's accumulation order)
 template <typename F>
 void for_each_argmax(const float* xp, const Geo& g, F&& f) {
-  const Span rows = inner_outputs(g.h, g.ho, g), cols = inner_outputs(g.w, g.wo, g);
+  const Span   rows = inner_outputs(g.h, g.ho, g), cols = inner_outputs(g.w, g.wo, g);
+  const bool   rowwise = g.k == 3 && (g.s == 1 || g.s == 2) && g.h * g.w <= INT32_MAX;  // plane indices as int32
+  std::int32_t best[kRowBlock];
+  float        v[kRowBlock];
   for (std::int64_t oh = 0; oh < g.ho; ++oh) {
     const bool inner_row = oh >= rows.lo && oh < rows.hi && g.k == 3;
-    for (std::int64_t ow = 0; ow < g.wo; ++ow) {
-      if (inner_row && ow >= cols.lo && ow < cols.hi) f(oh, ow, argmax_inner<3>(xp, g.w, oh * g.s - g.p, ow * g.s - g.p));
-      else f(oh, ow, argmax(xp, g, oh, ow));
+    if (!inner_row) {
+      for (std::int64_t ow = 0; ow < g.wo; ++ow) f(oh, ow, argmax(xp, g, oh, ow));
+      continue;
     }
+    for (std::int64_t ow = 0; ow < cols.lo; ++ow) f(oh, ow, argmax(xp, g, oh, ow));
+    const std::int64_t h0 = oh * g.s - g.p;
+    if (!rowwise)
+      for (std::int64_t ow = cols.lo; ow < cols.hi; ++ow) f(oh, ow, argmax_inner<3>(xp, g.w, h0, ow * g.s - g.p));
+    else
+      for (std::int64_t ow0 = cols.lo; ow0 < cols.hi; ow0 += kRowBlock) {
+        const std::int64_t n = std::min(kRowBlock, cols.hi - ow0), w0 = ow0 * g.s - g.p;
+        if (g.s == 2) argmax_inner_row<3, 2>(xp, g.w, h0, w0, n, best, v);
+        else argmax_inner_row<3, 1>(xp, g.w, h0, w0, n, best, v);
+        for (std::int64_t q = 0; q < n; ++q) f(oh, ow0 + q, static_cast<std::int64_t>(best[q]));
+      }
+    for (std::int64_t ow = cols.hi; ow < g.wo; ++ow) f(oh, ow, argmax(xp, g, oh, ow));
   }
 }
 

@@ -21,6 +21,27 @@ TEST(MaxPool2d, FastMatchesRefGradientsAndSplits) {
   }
 }
 
+TEST(MaxPool2d, LargePlanesWithTiesMatchRefAndSplit) {
+  // the ResNet stem's 42x42 -> 21x21 (k3 s2 p1) and odd sizes, stride 1 and 2, so inner rows
+  // longer and shorter than a vector; relu makes every window with negatives tie at 0 (first
+  // maximum wins: forward and backward)
+  for (auto [h, w, s] : {std::array{42, 42, 2}, std::array{45, 83, 2}, std::array{9, 70, 1}, std::array{23, 150, 2}}) {
+    SCOPED_TRACE(testing::Message() << h << "x" << w << " stride " << s);
+    const OpCase fwd{.inputs = {{{2, 3, h, w}}},
+                     .build  = [s = s](const std::vector<Tensor>& x) { return ops::max_pool2d(ops::relu(x[0]), 3, s, 1); }};
+    check_fast_matches_ref(fwd);
+    check_split_invariance(fwd);
+    // the backward op on its own: dx shows where each tie's gradient went
+    const std::int64_t ho = (h + 2 - 3) / s + 1, wo = (w + 2 - 3) / s + 1;
+    const OpCase bwd{.inputs = {{{2, 3, h, w}, -1.0f, 1.0f, false}, {{2, 3, ho, wo}, -1.0f, 1.0f, false}},
+                     .build  = [s = s](const std::vector<Tensor>& x) {
+                       return ops::max_pool2d_backward(x[1], ops::relu(x[0]), {.k = 3, .stride = s, .pad = 1});
+                     }};
+    check_fast_matches_ref(bwd);
+    check_split_invariance(bwd);
+  }
+}
+
 TEST(MaxPool2d, TiesAndGradientsMatchTorchGolden) {
   check_golden("max_pool2d_k3_s2_p1_ties", [](auto& x, const nlohmann::json& a) {
     return ops::max_pool2d(x["x"], a["k"].get<int>(), a["stride"].get<int>(), a["pad"].get<int>());
