@@ -39,7 +39,7 @@ bool pointwise(const Geo& g) { return g.kh == 1 && g.kw == 1 && g.s == 1 && g.p 
 // oneDNN's direct kernels (ops/conv2d_dnnl.h) take every kernel larger than 1x1 unless the build
 // turns them off (CMake LOOM_DNNL_CONV=OFF); a 1x1 convolution is a GEMM on the image here
 bool use_dnnl(const Geo& g) { return LOOM_DNNL_CONV && g.kh * g.kw > 1; }
-dnnl_conv::ConvGeometry dnnl_geo(const Geo& g) { return {g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.s, g.p}; }
+dnnl_conv::ConvGeometry dnnl_geo(const Geo& g) { return {g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.s, g.s, g.p, g.p}; }
 
 // the output columns ow whose input column iw = ow*s - p + j lies inside [0, W): [lo, hi)
 struct Span {

@@ -90,7 +90,7 @@ memory::desc any(const memory::dims& d) { return memory::desc(d, memory::data_ty
 // chunk size of one plan agrees on it (nullptr: oneDNN's choice)
 ChunkPrims make_chunk(Pass pass, const ConvGeometry& g, std::int64_t n, const memory::desc* weights) {
   const memory::dims x_d{n, g.ci, g.h, g.w}, w_d{g.co, g.ci, g.kh, g.kw}, y_d{n, g.co, g.ho, g.wo};
-  const memory::dims stride{g.s, g.s}, pad{g.p, g.p};
+  const memory::dims stride{g.sh, g.sw}, pad{g.ph, g.pw};
   const memory::desc w_choice = weights ? *weights : any(w_d);
   dnnl::primitive_attr attr;
   attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
@@ -170,10 +170,10 @@ std::unique_ptr<Plan> make_plan(Pass pass, const ConvGeometry& g) {
 
 // primitives are created once per (pass, geometry) and shared by all graphs of the process
 const Plan& plan_for(Pass pass, const ConvGeometry& g) {
-  using Key = std::array<std::int64_t, 12>;
+  using Key = std::array<std::int64_t, 14>;
   static std::mutex                            mu;
   static std::map<Key, std::unique_ptr<Plan>> plans;
-  const Key key{static_cast<std::int64_t>(pass), g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.s, g.p};
+  const Key key{static_cast<std::int64_t>(pass), g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.sh, g.sw, g.ph, g.pw};
   std::lock_guard<std::mutex> lock(mu);
   auto&                       slot = plans[key];
   if (!slot) {
@@ -182,8 +182,8 @@ const Plan& plan_for(Pass pass, const ConvGeometry& g) {
       slot = make_plan(pass, g);
     } catch (const dnnl::error& e) {
       plans.erase(key);
-      throw Error(fmt::format("conv2d via oneDNN: no kernel for x [{}, {}, {}, {}], w [{}, {}, {}, {}], stride {}, pad {}: {}", g.b,
-                              g.ci, g.h, g.w, g.co, g.ci, g.kh, g.kw, g.s, g.p, e.what()));
+      throw Error(fmt::format("convolution via oneDNN: no kernel for x [{}, {}, {}, {}], w [{}, {}, {}, {}], stride {}x{}, pad {}x{}: {}",
+                              g.b, g.ci, g.h, g.w, g.co, g.ci, g.kh, g.kw, g.sh, g.sw, g.ph, g.pw, e.what()));
     }
   }
   return *slot;

@@ -1,5 +1,6 @@
 // oneDNN's direct convolution kernels behind conv2d, conv2d_dx and conv2d_dw (ops/conv2d.cpp
-// decides which geometries take them; the im2col + GEMM kernels remain for the rest).
+// decides which geometries take them; the im2col + GEMM kernels remain for the rest, and for
+// conv1d: ops/README.md says why).
 //
 // Why: an im2col + GEMM convolution streams a k*k-times larger matrix through memory; oneDNN's
 // JIT direct kernels (what PyTorch uses on CPU) reach ~165 GFLOP/s per core on the ResNet-18 3x3
@@ -23,11 +24,11 @@
 
 namespace loom::ops::dnnl_conv {
 
-// one convolution: x [b, ci, h, w] * w [co, ci, kh, kw] -> y [b, co, ho, wo], zero padding p and
-// stride s on both axes
+// one convolution: x [b, ci, h, w] * w [co, ci, kh, kw] -> y [b, co, ho, wo], strides sh, sw and
+// zero padding ph, pw (both sides) per axis; a 1-D convolution over t is h = ho = kh = 1, ph = 0
 struct ConvGeometry {
   std::int64_t b, ci, h, w, co, ho, wo, kh, kw;
-  int          s, p;
+  int          sh, sw, ph, pw;
 };
 
 enum class Pass {

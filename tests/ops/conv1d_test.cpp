@@ -83,6 +83,22 @@ TEST(Conv1d, BatchChunksMatchRefAndSplit) {  // 18 rows: two full chunks of 8 an
   }
 }
 
+TEST(Conv1d, LongBatchesWithATailMatchRefAndSplit) {
+  // 70 rows: eight full chunks of 8 and a partial one, with the fused bias, stride 2, the
+  // transposed convolution (k4 s2 p1) and the weight gradient's batch steps
+  for (const OpCase& c :
+       {OpCase{.inputs = {{{70, 20, 16}}, {{24, 20, 5}}, {{24}}},
+               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, 2, x[2]); }},
+        OpCase{.inputs = {{{70, 6, 9}}, {{5, 6, 3}}}, .build = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 2, 1); }},
+        OpCase{.inputs = {{{70, 5, 4}}, {{5, 6, 4}}},
+               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dx(x[0], x[1], 8, 2, 1); }},
+        OpCase{.inputs = {{{70, 24, 16}}, {{70, 20, 16}}},
+               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 5, 1, 2); }}}) {
+    check_fast_matches_ref(c);
+    check_split_invariance(c);
+  }
+}
+
 TEST(Conv1d, ForwardMatchesTorchGolden) {
   for (const char* name : {"conv1d_k5_s1_p2", "conv1d_k3_s2_p1"})
     check_golden(name, [](auto& x, const nlohmann::json& a) {
