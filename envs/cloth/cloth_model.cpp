@@ -93,12 +93,6 @@ void ClothModel::set_kinematic(std::span<const std::int32_t> ids, std::span<cons
   for (std::int32_t p : kinematic_) is_kin_[static_cast<std::size_t>(p)] = 1;
 }
 
-bool ClothModel::rest_neighbours(std::int32_t p, std::int32_t q) const {
-  const double dr = p / dimx_ - q / dimx_, dc = p % dimx_ - q % dimx_;
-  const double lim = 1.5 * self_distance_ / spacing_;
-  return dr * dr + dc * dc < lim * lim;
-}
-
 void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double margin) {
   const int    n    = num_particles();
   const double cell = self_distance_ + margin, reach2 = cell * cell;
@@ -129,25 +123,30 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
     for (int p = 0; p < n; ++p) fill[static_cast<std::size_t>(cursor[static_cast<std::size_t>(cell_of_[static_cast<std::size_t>(p)])]++)] = p;
   }
 
+  // Every particle visits the 27 cells around its own; a bucket that two of those cells hash to
+  // is visited once (stamped with the visiting particle). Rest-pose neighbours (FleX's filter)
+  // are compared on grid coordinates.
   self_pairs_.clear();
-  std::array<std::int32_t, 27> keys{};
+  bucket_seen_.assign(table, -1);
+  const double lim = 1.5 * self_distance_ / spacing_, lim2 = lim * lim;
   for (int p = 0; p < n; ++p) {
     const Vec3         xp = at(x, p);
     const std::int64_t ix = cell_coord(xp.x()), iy = cell_coord(xp.y()), iz = cell_coord(xp.z());
-    int                nk = 0;
+    const int          rp = p / dimx_, cp = p % dimx_;
     for (int a = -1; a <= 1; ++a)
       for (int b = -1; b <= 1; ++b)
-        for (int c = -1; c <= 1; ++c) keys[static_cast<std::size_t>(nk++)] = key(ix + a, iy + b, iz + c);
-    std::sort(keys.begin(), keys.end());
-    const auto last = std::unique(keys.begin(), keys.end());  // hash collisions: visit a bucket once
-    for (auto it = keys.begin(); it != last; ++it) {
-      const auto k = static_cast<std::size_t>(*it);
-      for (std::int32_t s = cell_start_[k]; s < cell_start_[k + 1]; ++s) {
-        const std::int32_t q = cell_items_[static_cast<std::size_t>(s)];
-        if (q <= p || rest_neighbours(p, q)) continue;
-        if ((at(x, q) - xp).squaredNorm() < reach2) self_pairs_.push_back({p, q});
-      }
-    }
+        for (int c = -1; c <= 1; ++c) {
+          const auto k = static_cast<std::size_t>(key(ix + a, iy + b, iz + c));
+          if (bucket_seen_[k] == p) continue;
+          bucket_seen_[k] = p;
+          for (std::int32_t s = cell_start_[k]; s < cell_start_[k + 1]; ++s) {
+            const std::int32_t q = cell_items_[static_cast<std::size_t>(s)];
+            if (q <= p) continue;
+            const int dr = q / dimx_ - rp, dc = q % dimx_ - cp;
+            if (static_cast<double>(dr * dr + dc * dc) < lim2) continue;  // rest-pose neighbours
+            if ((at(x, q) - xp).squaredNorm() < reach2) self_pairs_.push_back({p, q});
+          }
+        }
   }
 }
 

@@ -142,8 +142,6 @@ class ClothModel {
   void jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, JacobianPieces& out) const;
 
  private:
-  bool rest_neighbours(std::int32_t p, std::int32_t q) const;
-
   int                       dimx_, dimy_;
   double                    spacing_, mass_, self_distance_;
   ClothPhysics              phys_;
@@ -157,7 +155,7 @@ class ClothModel {
   std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor
   std::vector<std::uint8_t>    anchored_;  // [n]
   // spatial hash scratch (no allocation per frame once sized)
-  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_;
+  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_, bucket_seen_;
 };
 
 }  // namespace loom::envs::cloth

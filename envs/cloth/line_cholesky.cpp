@@ -1,5 +1,8 @@
 #include "envs/cloth/line_cholesky.h"
 
+#include <algorithm>
+#include <cstdlib>
+
 #include "common/error.h"
 
 namespace loom::envs::cloth {
@@ -16,7 +19,6 @@ void LineCholesky::init(int dimx, int dimy) {
   b_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
   ct_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
   y_.resize(3 * static_cast<Eigen::Index>(dimx) * dimy);
-  t_.resize(m);
 }
 
 void LineCholesky::set_zero() {
@@ -36,25 +38,51 @@ void LineCholesky::set_pair(std::int32_t p, std::int32_t q, const Eigen::Matrix3
     d.block<3, 3>(ip, iq) = b;
     d.block<3, 3>(iq, ip) = b.transpose();
   } else if (lp == lq + 1) {
+    LOOM_CHECK(std::abs(ip - iq) <= 3, "LineCholesky: particles {} and {} in adjacent lines are more than one index apart", p, q);
     b_[static_cast<std::size_t>(lp)].block<3, 3>(ip, iq) = b;
   } else {
-    LOOM_CHECK(lq == lp + 1, "LineCholesky: particles {} and {} are not in the same or adjacent lines", p, q);
+    LOOM_CHECK(lq == lp + 1 && std::abs(ip - iq) <= 3,
+               "LineCholesky: particles {} and {} are not in the same line or adjacent ones at most one index apart", p, q);
     b_[static_cast<std::size_t>(lq)].block<3, 3>(iq, ip) = b.transpose();
   }
 }
 
+namespace {
+
+// The off-diagonal factor ct_[l] = L_{l-1}^-1 P(l, l-1)^T is zero above a staircase: P(l, l-1)
+// couples a particle only to the same and the two adjacent indices of the previous line, so
+// column c of P(l, l-1)^T is zero above row 3 (c/3 - 1), and L^-1 (lower triangular) keeps it so.
+// Working in column blocks from that row on skips the zeros: the triangular solve and the rank
+// update cost ~m^3/3 and ~m^3/6 instead of m^3 and m^3/2 (docs/results.md, "line Cholesky").
+constexpr int kColBlock = 12;  // columns (4 particles) per block
+int first_row(int c) { return 3 * std::max(0, c / 3 - 1); }
+
+}  // namespace
+
 bool LineCholesky::factorize() {
   // Line by line: L_l L_l^T = D_l - C_l C_l^T with C_l = B_l L_{l-1}^-T, kept transposed as ct_[l]
   // (= L_{l-1}^-1 B_l^T) so both the rank update and the solves read it column-wise.
+  const int m = 3 * w_;
   for (int l = 0; l < nl_; ++l) {
     auto& d = d_[static_cast<std::size_t>(l)];
-    if (l > 0) d.selfadjointView<Eigen::Lower>().rankUpdate(ct_[static_cast<std::size_t>(l)].transpose(), -1.0);
+    if (l > 0) {
+      // lower triangle of D_l -= ct^T ct, a strip of kColBlock rows at a time (the strip's part
+      // right of the diagonal is written too and never read)
+      const auto& ct = ct_[static_cast<std::size_t>(l)];
+      for (int c0 = 0; c0 < m; c0 += kColBlock) {
+        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+        d.block(c0, 0, c1 - c0, c1).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * ct.block(r0, 0, k, c1);
+      }
+    }
     Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>, Eigen::Lower> llt(d);  // in place: d's lower triangle becomes L_l
     if (llt.info() != Eigen::Success) return false;
     if (l + 1 < nl_) {
       auto& ct = ct_[static_cast<std::size_t>(l + 1)];
       ct       = b_[static_cast<std::size_t>(l + 1)].transpose();
-      d.triangularView<Eigen::Lower>().solveInPlace(ct);
+      for (int c0 = 0; c0 < m; c0 += kColBlock) {
+        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+        d.bottomRightCorner(k, k).triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, c1 - c0));
+      }
     }
   }
   return true;
@@ -67,15 +95,26 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
   // forward: L_l y_l = b_l - C_l y_{l-1}
   for (int l = 0; l < nl_; ++l) {
     auto yl = y_.segment(static_cast<Eigen::Index>(l) * m, m);
-    if (l > 0) yl.noalias() -= ct_[static_cast<std::size_t>(l)].transpose() * y_.segment(static_cast<Eigen::Index>(l - 1) * m, m);
+    if (l > 0) {
+      const auto& ct    = ct_[static_cast<std::size_t>(l)];
+      const auto  yprev = y_.segment(static_cast<Eigen::Index>(l - 1) * m, m);
+      for (int c0 = 0; c0 < m; c0 += kColBlock) {
+        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+        yl.segment(c0, c1 - c0).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * yprev.tail(k);
+      }
+    }
     d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().solveInPlace(yl);
   }
   // backward: L_l^T x_l = y_l - C_{l+1}^T x_{l+1}
   for (int l = nl_ - 1; l >= 0; --l) {
     auto yl = y_.segment(static_cast<Eigen::Index>(l) * m, m);
     if (l + 1 < nl_) {
-      t_.noalias() = ct_[static_cast<std::size_t>(l + 1)] * y_.segment(static_cast<Eigen::Index>(l + 1) * m, m);
-      yl -= t_;
+      const auto& ct    = ct_[static_cast<std::size_t>(l + 1)];
+      const auto  ynext = y_.segment(static_cast<Eigen::Index>(l + 1) * m, m);
+      for (int c0 = 0; c0 < m; c0 += kColBlock) {
+        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+        yl.tail(k).noalias() -= ct.block(r0, c0, k, c1 - c0) * ynext.segment(c0, c1 - c0);
+      }
     }
     d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().transpose().solveInPlace(yl);
   }

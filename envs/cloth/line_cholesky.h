@@ -49,7 +49,6 @@ class LineCholesky {
   std::vector<Eigen::MatrixXd> b_;    // [nl] m x m: P(line l, line l-1) (b_[0] unused)
   std::vector<Eigen::MatrixXd> ct_;   // [nl] m x m: L_{l-1}^-1 P(l, l-1)^T, the factor's off-diagonal block transposed
   mutable Eigen::VectorXd      y_;    // [3n] scratch in line order
-  mutable Eigen::VectorXd      t_;    // [m] scratch
 };
 
 }  // namespace loom::envs::cloth

@@ -247,7 +247,8 @@ Eigen::VectorXd dense_cholesky_solve(Eigen::MatrixXd a, Eigen::VectorXd b) {
 // positive definite matrix with the grid's pattern (3x3 blocks between each particle and its
 // stretch/shear neighbours), for both orientations (lines = rows, lines = columns).
 TEST(LineCholesky, SolvesLikeADenseCholesky) {
-  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}}) {
+  // 13x17 and 17x13: lines of 39 unknowns, several of line_cholesky.cpp's column blocks
+  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{13, 17}, std::pair{17, 13}}) {
     const int       n = dimx * dimy;
     std::srand(11);
     Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * n, 3 * n);
@@ -289,6 +290,11 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
   lc.set_zero();
   for (int p = 0; p < 4; ++p) lc.set_diag(p, -Eigen::Matrix3d::Identity());
   EXPECT_FALSE(lc.factorize());
+  // a coupling the staircase structure does not hold (adjacent lines, three indices apart): an error
+  LineCholesky far;
+  far.init(5, 7);
+  EXPECT_ANY_THROW(far.set_pair(0, 5 + 3, Eigen::Matrix3d::Identity()));
+  EXPECT_NO_THROW(far.set_pair(1, 5, Eigen::Matrix3d::Identity()));
 }
 
 // On a cloth with every spring in tension (nothing for line_cholesky to clamp) and bend springs
