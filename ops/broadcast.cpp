@@ -120,13 +120,52 @@ void sum_to_ref(const KernelCtx& c) {
   }
 }
 
-// fast: one writer per output element (gather), same summation order as the reference
+// When the target's leading (batch) dimension is 1 and x's is not, the batch is summed first:
+// acc [rest] = sum_b x[b, rest], the rows added in b order with vector adds over fixed blocks of
+// the row (shared scratch), and the rest of the reduction gathers from acc, B times smaller. The
+// per-output gather alone is one scalar dependency chain per output: the U-Net's bias gradients
+// ([B, C, T] -> [1, C, 1]) took 6 % of its training step that way.
+bool batch_first(const Shape& x, const Shape& target) {
+  return x.rank() >= 2 && x[0] > 1 && (target.rank() < x.rank() || target[0] == 1);
+}
+
+std::int64_t sum_to_shared(const graph::Graph& gr, const graph::Node& n) {
+  const Shape& x = gr.node(n.inputs[0]).shape;
+  return batch_first(x, n.shape) ? x.numel() / x[0] : 0;
+}
+
+// fast: one writer per output element (gather, contributors in increasing input order), after
+// the batch rows are summed when batch_first
 void sum_to_fast(const KernelCtx& c) {
-  const Reduction    red(in_shape(c, 0), out_shape(c));
-  const std::int64_t n   = out_shape(c).numel();
-  const std::int64_t per = in_shape(c, 0).numel() / (n ? n : 1);
+  const Shape &      xs = in_shape(c, 0), &ts = out_shape(c);
+  const std::int64_t n  = ts.numel();
+  const float*       x  = in(c, 0);
+  if (batch_first(xs, ts)) {
+    const std::int64_t row = xs.numel() / xs[0];
+    float*             acc = c.shared;  // [rest]
+    for_blocks(c.par, row, 4096, [&](std::int64_t lo, std::int64_t hi) {
+      std::copy(x + lo, x + hi, acc + lo);
+      for (std::int64_t b = 1; b < xs[0]; ++b) {
+        const float* xb = x + b * row;
+        for (std::int64_t j = lo; j < hi; ++j) acc[j] += xb[j];
+      }
+    });
+    Shape rest, trest;  // x and the target without the batch dimension (same output order)
+    for (int d = 1; d < xs.rank(); ++d) rest.push_back(xs[d]);
+    if (ts.rank() == xs.rank())
+      for (int d = 1; d < ts.rank(); ++d) trest.push_back(ts[d]);
+    else
+      trest = ts;
+    const Reduction red(rest, trest);
+    c.par.for_range(n, grain_for(row / (n ? n : 1)), [&](std::int64_t lo, std::int64_t hi, int) {
+      for (std::int64_t o = lo; o < hi; ++o) c.out[o] = red.sum(acc, o);
+    });
+    return;
+  }
+  const Reduction    red(xs, ts);
+  const std::int64_t per = xs.numel() / (n ? n : 1);
   c.par.for_range(n, grain_for(per), [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t o = lo; o < hi; ++o) c.out[o] = red.sum(in(c, 0), o);
+    for (std::int64_t o = lo; o < hi; ++o) c.out[o] = red.sum(x, o);
   });
 }
 
@@ -159,7 +198,7 @@ Tensor sum_to_if_needed(Tensor x, const Shape& shape) { return x.shape() == shap
 Tensor full(graph::Graph& g, const Shape& shape, float value) { return g.add_node(&full_op, {}, shape, FullAttrs{value}); }
 
 const graph::OpDef expand_op = {"expand", expand_ref, expand_fast, expand_backward};
-const graph::OpDef sum_to_op = {"sum_to", sum_to_ref, sum_to_fast, sum_to_backward};
+const graph::OpDef sum_to_op = {"sum_to", sum_to_ref, sum_to_fast, sum_to_backward, nullptr, false, sum_to_shared};
 const graph::OpDef full_op   = {"full", full_ref, full_ref};
 
 }  // namespace loom::ops

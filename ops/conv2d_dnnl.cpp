@@ -20,9 +20,11 @@ namespace {
 using dnnl::memory;
 using tag = memory::format_tag;
 
+// Never destroyed: TBB workers' thread_local streams (below) refer to it and are destroyed at
+// thread exit, which can come after static destruction.
 dnnl::engine& cpu_engine() {
-  static dnnl::engine e(dnnl::engine::kind::cpu, 0);
-  return e;
+  static dnnl::engine* e = new dnnl::engine(dnnl::engine::kind::cpu, 0);
+  return *e;
 }
 
 // oneDNN here is the OpenMP build: without this, each call would start a team of all cores

@@ -3,7 +3,11 @@
 #include <Eigen/Core>
 #include <cblas.h>
 #include <libxsmm.h>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <memory>
@@ -113,6 +117,92 @@ bool sgemm_xsmm(bool ta, std::int64_t m, std::int64_t n, std::int64_t k, const f
   return true;
 }
 
+// ---- dots_nt: an MI x NJ tile of dot products ----------------------------------------------
+
+constexpr int kDotLanes    = 16;
+constexpr int kDotPrefetch = 64;  // floats (4 cache lines); 128 as good, 256+ worse (results.md)
+
+using DotTile = void (*)(std::int64_t k, const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float* c,
+                         std::int64_t rs, std::int64_t cs);
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#define LOOM_HAVE_AVX512_TILES 1
+// Compiled for AVX-512 whatever the build's -march (debug builds and tests run it too) and chosen
+// at run time. GCC 12 warns falsely about the undefined vectors inside its own intrinsics.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+template <int MI, int NJ>
+__attribute__((target("avx512f"))) void dot_tile_avx512(std::int64_t k, const float* a, std::int64_t lda,
+                                                         const float* b, std::int64_t ldb, float* c, std::int64_t rs,
+                                                         std::int64_t cs) {
+  __m512 acc[MI][NJ];
+  for (int i = 0; i < MI; ++i)
+    for (int j = 0; j < NJ; ++j) acc[i][j] = _mm512_setzero_ps();
+  // (no lambda for the step: GCC then keeps the accumulators in memory)
+  const std::int64_t kv = k / kDotLanes * kDotLanes;
+  for (std::int64_t p = 0; p <= kv; p += kDotLanes) {
+    if (p == kv && p == k) break;
+    const __mmask16 mask = p < kv ? static_cast<__mmask16>(0xFFFF) : static_cast<__mmask16>((1u << (k - kv)) - 1u);
+    __m512          bv[NJ];
+    // one operand is a weight matrix read once from memory: both are prefetched kDotPrefetch
+    // floats ahead (16 instead of 5 GB/s per core, measured in docs/results.md)
+#pragma GCC unroll 4
+    for (int j = 0; j < NJ; ++j) {
+      _mm_prefetch(reinterpret_cast<const char*>(b + j * ldb + p + kDotPrefetch), _MM_HINT_T0);
+      bv[j] = _mm512_maskz_loadu_ps(mask, b + j * ldb + p);
+    }
+#pragma GCC unroll 4
+    for (int i = 0; i < MI; ++i) _mm_prefetch(reinterpret_cast<const char*>(a + i * lda + p + kDotPrefetch), _MM_HINT_T0);
+#pragma GCC unroll 4
+    for (int i = 0; i < MI; ++i) {
+      const __m512 av = _mm512_maskz_loadu_ps(mask, a + i * lda + p);
+#pragma GCC unroll 4
+      for (int j = 0; j < NJ; ++j) acc[i][j] = _mm512_fmadd_ps(av, bv[j], acc[i][j]);
+    }
+  }
+  for (int i = 0; i < MI; ++i)
+    for (int j = 0; j < NJ; ++j) c[i * rs + j * cs] = _mm512_reduce_add_ps(acc[i][j]);  // the tree 8, 4, 2, 1
+}
+#pragma GCC diagnostic pop
+#endif
+
+// Portable version of the same sums (lane-wise accumulation, then the tree 8, 4, 2, 1).
+template <int MI, int NJ>
+void dot_tile_portable(std::int64_t k, const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float* c,
+                       std::int64_t rs, std::int64_t cs) {
+  float acc[MI][NJ][kDotLanes] = {};
+  for (std::int64_t p = 0; p < k; ++p)
+    for (int i = 0; i < MI; ++i)
+      for (int j = 0; j < NJ; ++j) acc[i][j][p % kDotLanes] += a[i * lda + p] * b[j * ldb + p];
+  for (int i = 0; i < MI; ++i)
+    for (int j = 0; j < NJ; ++j) {
+      float* v = acc[i][j];
+      for (int w = kDotLanes / 2; w >= 1; w /= 2)
+        for (int l = 0; l < w; ++l) v[l] += v[l + w];
+      c[i * rs + j * cs] = v[0];
+    }
+}
+
+#define LOOM_DOT_TILES(F)                                                                   \
+  {                                                                                         \
+    {F<1, 1>, F<1, 2>, F<1, 3>, F<1, 4>}, {F<2, 1>, F<2, 2>, F<2, 3>, F<2, 4>},             \
+        {F<3, 1>, F<3, 2>, F<3, 3>, F<3, 4>}, {F<4, 1>, F<4, 2>, F<4, 3>, F<4, 4>}          \
+  }
+const DotTile kPortableTiles[4][4] = LOOM_DOT_TILES(dot_tile_portable);
+#if LOOM_HAVE_AVX512_TILES
+const DotTile kAvx512Tiles[4][4] = LOOM_DOT_TILES(dot_tile_avx512);
+#endif
+#undef LOOM_DOT_TILES
+
+void dots_with(const DotTile (&tiles)[4][4], std::int64_t m, std::int64_t n, std::int64_t k, const float* a,
+               std::int64_t lda, const float* b, std::int64_t ldb, float* c, std::int64_t rs, std::int64_t cs) {
+  for (std::int64_t i = 0; i < m; i += 4)
+    for (std::int64_t j = 0; j < n; j += 4)
+      tiles[std::min<std::int64_t>(4, m - i) - 1][std::min<std::int64_t>(4, n - j) - 1](
+          k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
+}
+
 }  // namespace
 
 // Measured (docs/results.md, "GEMM backends"): on the U-Net's shapes libxsmm's JIT kernels are the
@@ -148,6 +238,30 @@ void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int6
 void sgemm(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, float alpha, const float* a,
            std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c, std::int64_t ldc) {
   sgemm_with(GemmBackend::automatic, ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
+}
+
+void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+             std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
+#if LOOM_HAVE_AVX512_TILES
+  static const bool avx512 = __builtin_cpu_supports("avx512f");
+  if (avx512) return dots_with(kAvx512Tiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+#endif
+  dots_with(kPortableTiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+}
+
+void dots_nt_portable(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
+                      const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
+  dots_with(kPortableTiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+}
+
+void dots_nt_ref(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+                 std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
+  for (std::int64_t i = 0; i < m; ++i)
+    for (std::int64_t j = 0; j < n; ++j) {
+      double acc = 0.0;
+      for (std::int64_t p = 0; p < k; ++p) acc += static_cast<double>(a[i * lda + p]) * b[j * ldb + p];
+      c[i * rs_c + j * cs_c] = static_cast<float>(acc);
+    }
 }
 
 }  // namespace loom::ops

@@ -39,6 +39,24 @@ void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int6
                 const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float beta, float* c,
                 std::int64_t ldc);
 
+// C = A B^T for operands that are both contiguous along k, where m or n is small:
+//   c[i * rs_c + j * cs_c] = sum_p a[i * lda + p] * b[j * ldb + p],   i < m, j < n, p < k.
+// No packing, no allocation. Each element is one dot product accumulated lane-wise over 16-float
+// chunks of p (the tail in the first lanes) and then reduced in a fixed tree, so its value depends
+// only on its two rows -- never on m, n, the 4x4 tiling or the calling thread. For the batch-1
+// products of sampling (a convolution with 4..16 output positions, a linear layer on one row),
+// where a packed GEMM spends more time packing the weights than multiplying with them.
+void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+             std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
+
+// What dots_nt runs on a CPU without AVX-512 (tests run both): the same lane-wise sums in plain C++.
+void dots_nt_portable(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
+                      const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
+
+// Reference for dots_nt (tests): the same sums in double.
+void dots_nt_ref(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+                 std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
+
 // Which backend sgemm() uses for this shape.
 GemmBackend gemm_backend_for(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k);
 const char* gemm_backend_name(GemmBackend b);

@@ -11,7 +11,9 @@ namespace loom::ops {
 
 namespace {
 
-constexpr std::int64_t kRowBlock = 64;
+constexpr std::int64_t kRowBlock   = 64;
+constexpr std::int64_t kDotMaxRows = 4;   // op(A) rows up to which A B^T runs as dot products (dots_nt)
+constexpr std::int64_t kDotBlock   = 64;  // B rows (output columns) per work item there
 
 struct Dims {
   std::int64_t m, k, n;
@@ -45,6 +47,18 @@ void matmul_fast(const KernelCtx& c) {
   const auto&        at = c.node.attr<MatmulAttrs>();
   const Shape &      sa = in_shape(c, 0), &sb = in_shape(c, 1);
   const Dims         d  = dims_of(sa, sb, at);
+  if (!at.ta && at.tb && d.m <= kDotMaxRows) {
+    // a linear layer on a few rows (sampling): dot products of the input rows with W's rows, in
+    // blocks of W's rows, so both cores stream W once and nothing packs it
+    const std::int64_t wblocks = (d.n + kDotBlock - 1) / kDotBlock;
+    c.par.for_range(wblocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+      for (std::int64_t blk = lo; blk < hi; ++blk) {
+        const std::int64_t j0 = blk * kDotBlock, cols = std::min(kDotBlock, d.n - j0);
+        dots_nt(d.m, cols, d.k, in(c, 0), sa[1], in(c, 1) + j0 * sb[1], sb[1], c.out + j0, d.n, 1);
+      }
+    });
+    return;
+  }
   const std::int64_t blocks = (d.m + kRowBlock - 1) / kRowBlock;
   c.par.for_range(blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
     for (std::int64_t blk = lo; blk < hi; ++blk) {

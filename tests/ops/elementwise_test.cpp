@@ -40,6 +40,10 @@ TEST(Broadcast, ExpandAndSumTo) {
   check_all({.inputs = {{{2, 3, 4}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {3, 1}); }});
   check_all({.inputs = {{{2, 3, 4}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {1, 3, 1}); }});
   check_all({.inputs = {{{2, 3, 4}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {}); }});
+  // the batch summed first, rows of 4,400 > one 4,096 block; and a kept batch (gather only)
+  check_all({.inputs = {{{3, 40, 110}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {1, 40, 1}); }});
+  check_all({.inputs = {{{3, 40, 110}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {40, 110}); }});
+  check_all({.inputs = {{{5, 3, 4}}}, .build = [](const std::vector<Tensor>& x) { return ops::sum_to(x[0], {5, 3, 1}); }});
 }
 
 TEST(Mish, FastMatchesRefGradientsAndSplits) {
@@ -105,6 +109,14 @@ TEST(Matmul, AllTransposesFastMatchesRefGradientsAndSplits) {
       check_all({.inputs = {{sa}, {sb}},
                  .build  = [=](const std::vector<Tensor>& x) { return ops::matmul(x[0], x[1], ta, tb); }});
     }
+}
+
+// A linear layer on a few rows (m <= 4, B transposed) runs as dot products (dots_nt) over blocks of
+// 64 of W's rows: 150 rows leave a tail block, k = 37 a tail of lanes.
+TEST(Matmul, FewRowsAsDotProductsFastMatchesRefGradientsAndSplits) {
+  for (std::int64_t m : {1, 3})
+    check_all({.inputs = {{graph::Shape{m, 37}}, {graph::Shape{150, 37}}},
+               .build  = [](const std::vector<Tensor>& x) { return ops::matmul(x[0], x[1], false, true); }});
 }
 
 TEST(Linear, MatchesTorchGolden) {

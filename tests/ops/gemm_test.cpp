@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <thread>
 #include <vector>
@@ -78,6 +79,36 @@ TEST(Gemm, SameBitsOnAnyThread) {
   std::vector<float> other;
   std::thread([&] { other = run(GemmBackend::automatic, p, 1.0f, 0.0f); }).join();
   EXPECT_EQ(mine, other);
+}
+
+// dots_nt: against the double reference with tails in every dimension (m, n not multiples of the
+// 4x4 tile, k not a multiple of 16 lanes), written through row and column strides; and every
+// element is the same bits as when computed alone (its value depends on its two rows only).
+TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
+  for (auto [m, n, k] : {std::array<std::int64_t, 3>{1, 1, 1}, {1, 150, 37}, {3, 70, 16}, {37, 5, 300}, {9, 6, 17}}) {
+    graph::Rng         rng(static_cast<std::uint64_t>(m * 7 + n * 3 + k));
+    const std::int64_t lda = k + 3, ldb = k + 1;
+    std::vector<float> a(static_cast<std::size_t>(m * lda)), b(static_cast<std::size_t>(n * ldb));
+    for (float& v : a) v = rng.uniform(-1, 1);
+    for (float& v : b) v = rng.uniform(-1, 1);
+    std::vector<float> c(static_cast<std::size_t>(m * n)), ct(c.size()), ref(c.size());
+    dots_nt(m, n, k, a.data(), lda, b.data(), ldb, c.data(), n, 1);
+    dots_nt(m, n, k, a.data(), lda, b.data(), ldb, ct.data(), 1, m);  // C^T through the strides
+    dots_nt_ref(m, n, k, a.data(), lda, b.data(), ldb, ref.data(), n, 1);
+    for (std::int64_t i = 0; i < m; ++i)
+      for (std::int64_t j = 0; j < n; ++j) {
+        const float got = c[static_cast<std::size_t>(i * n + j)];
+        EXPECT_NEAR(got, ref[static_cast<std::size_t>(i * n + j)], 2e-6 * std::sqrt(static_cast<double>(k)) + 1e-6)
+            << m << "x" << n << "x" << k << " at " << i << "," << j;
+        EXPECT_EQ(got, ct[static_cast<std::size_t>(j * m + i)]);
+        float alone = 0;
+        dots_nt(1, 1, k, a.data() + i * lda, lda, b.data() + j * ldb, ldb, &alone, 1, 1);
+        EXPECT_EQ(got, alone) << m << "x" << n << "x" << k << " at " << i << "," << j;
+      }
+    std::vector<float> portable(c.size());  // the path of CPUs without AVX-512: the same sums
+    dots_nt_portable(m, n, k, a.data(), lda, b.data(), ldb, portable.data(), n, 1);
+    for (std::size_t e = 0; e < c.size(); ++e) EXPECT_NEAR(portable[e], c[e], 1e-6 * std::sqrt(static_cast<double>(k)) + 1e-7);
+  }
 }
 
 }  // namespace
