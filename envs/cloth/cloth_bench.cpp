@@ -3,7 +3,7 @@
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
-//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
+//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 #include <chrono>
@@ -33,7 +33,7 @@ int main(int argc, char** argv) {
   double friction = -1, nlcoef = -1, smooth = -1, feps = -1;
   double dgmax = -1;
   int    reuse = -1, first = 0;
-  double stick = -1;
+  double stick = -1, stretch = -1, shear = -1;
   int    frame_stops = 0, krylov = -1;
   int newton = -1, linearized = -1, trace = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
@@ -62,6 +62,8 @@ int main(int argc, char** argv) {
     else if (k == "--reuse") reuse = std::atoi(v.c_str());
     else if (k == "--first") first = std::atoi(v.c_str());
     else if (k == "--stick") stick = std::atof(v.c_str());
+    else if (k == "--stretch") stretch = std::atof(v.c_str());
+    else if (k == "--shear") shear = std::atof(v.c_str());
     else if (k == "--frame-stops") frame_stops = std::atoi(v.c_str());
     else if (k == "--krylov") krylov = std::atoi(v.c_str());
     else {
@@ -88,6 +90,8 @@ int main(int argc, char** argv) {
     if (dgmax > 0) cfg.integrator.dgamma_max = dgmax;
     if (reuse >= 0) cfg.integrator.reuse_step = reuse != 0;
     if (stick >= 0) cfg.physics.ground_stick_k = stick;
+    if (stretch > 0) cfg.physics.stretch_k = stretch;
+    if (shear > 0) cfg.physics.shear_k = shear;
     cfg.frame_stops = frame_stops != 0;
     if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
     if (linearized >= 0) cfg.integrator.linearized = linearized != 0;

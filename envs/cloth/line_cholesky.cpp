@@ -7,7 +7,16 @@
 
 namespace loom::envs::cloth {
 
-void LineCholesky::init(int dimx, int dimy) {
+namespace {
+
+// columns per block: 12 (4 particles) for the `cpu` preset's lines (m <= 93); wider lines
+// (`softgym`, m = 300) take 96: there Eigen's kernels on narrow blocks are slow (per setup
+// 0.54 s with 12 columns, 0.33 s with 48, 0.28 s with 96; envs/cloth/README.md)
+int default_col_block(int m) { return m > 150 ? 96 : 12; }
+
+}  // namespace
+
+void LineCholesky::init(int dimx, int dimy, int col_block) {
   LOOM_CHECK(dimx >= 1 && dimy >= 1, "LineCholesky grid must be at least 1x1, got {}x{}", dimx, dimy);
   dimx_           = dimx;
   dimy_           = dimy;
@@ -15,6 +24,8 @@ void LineCholesky::init(int dimx, int dimy) {
   w_              = rows_are_lines_ ? dimx : dimy;
   nl_             = rows_are_lines_ ? dimy : dimx;
   const int m     = 3 * w_;
+  LOOM_CHECK(col_block >= 0 && col_block % 3 == 0, "LineCholesky column block must be a multiple of 3, got {}", col_block);
+  cb_             = col_block > 0 ? col_block : default_col_block(m);
   d_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
   b_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
   ct_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
@@ -54,7 +65,6 @@ namespace {
 // column c of P(l, l-1)^T is zero above row 3 (c/3 - 1), and L^-1 (lower triangular) keeps it so.
 // Working in column blocks from that row on skips the zeros: the triangular solve and the rank
 // update cost ~m^3/3 and ~m^3/6 instead of m^3 and m^3/2 (docs/results.md, "line Cholesky").
-constexpr int kColBlock = 12;  // columns (4 particles) per block
 int first_row(int c) { return 3 * std::max(0, c / 3 - 1); }
 
 }  // namespace
@@ -62,15 +72,15 @@ int first_row(int c) { return 3 * std::max(0, c / 3 - 1); }
 bool LineCholesky::factorize() {
   // Line by line: L_l L_l^T = D_l - C_l C_l^T with C_l = B_l L_{l-1}^-T, kept transposed as ct_[l]
   // (= L_{l-1}^-1 B_l^T) so both the rank update and the solves read it column-wise.
-  const int m = 3 * w_;
+  const int m = 3 * w_, cb = cb_;
   for (int l = 0; l < nl_; ++l) {
     auto& d = d_[static_cast<std::size_t>(l)];
     if (l > 0) {
-      // lower triangle of D_l -= ct^T ct, a strip of kColBlock rows at a time (the strip's part
+      // lower triangle of D_l -= ct^T ct, a strip of cb_ rows at a time (the strip's part
       // right of the diagonal is written too and never read)
       const auto& ct = ct_[static_cast<std::size_t>(l)];
-      for (int c0 = 0; c0 < m; c0 += kColBlock) {
-        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+      for (int c0 = 0; c0 < m; c0 += cb) {
+        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
         d.block(c0, 0, c1 - c0, c1).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * ct.block(r0, 0, k, c1);
       }
     }
@@ -79,8 +89,8 @@ bool LineCholesky::factorize() {
     if (l + 1 < nl_) {
       auto& ct = ct_[static_cast<std::size_t>(l + 1)];
       ct       = b_[static_cast<std::size_t>(l + 1)].transpose();
-      for (int c0 = 0; c0 < m; c0 += kColBlock) {
-        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+      for (int c0 = 0; c0 < m; c0 += cb) {
+        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
         d.bottomRightCorner(k, k).triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, c1 - c0));
       }
     }
@@ -89,7 +99,7 @@ bool LineCholesky::factorize() {
 }
 
 void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
-  const int          m = 3 * w_;
+  const int          m = 3 * w_, cb = cb_;
   const std::int32_t n = dimx_ * dimy_;
   for (std::int32_t p = 0; p < n; ++p) y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p))) = b.segment<3>(3 * p);
   // forward: L_l y_l = b_l - C_l y_{l-1}
@@ -98,8 +108,8 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
     if (l > 0) {
       const auto& ct    = ct_[static_cast<std::size_t>(l)];
       const auto  yprev = y_.segment(static_cast<Eigen::Index>(l - 1) * m, m);
-      for (int c0 = 0; c0 < m; c0 += kColBlock) {
-        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+      for (int c0 = 0; c0 < m; c0 += cb) {
+        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
         yl.segment(c0, c1 - c0).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * yprev.tail(k);
       }
     }
@@ -111,8 +121,8 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
     if (l + 1 < nl_) {
       const auto& ct    = ct_[static_cast<std::size_t>(l + 1)];
       const auto  ynext = y_.segment(static_cast<Eigen::Index>(l + 1) * m, m);
-      for (int c0 = 0; c0 < m; c0 += kColBlock) {
-        const int c1 = std::min(m, c0 + kColBlock), r0 = first_row(c0), k = m - r0;
+      for (int c0 = 0; c0 < m; c0 += cb) {
+        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
         yl.tail(k).noalias() -= ct.block(r0, c0, k, c1 - c0) * ynext.segment(c0, c1 - c0);
       }
     }

@@ -7,9 +7,10 @@
 // order P is block tridiagonal with dense m x m blocks, m = 3 x (shorter side). Its Cholesky
 // factor keeps that structure (fill only inside the blocks), and every operation is a dense
 // Eigen kernel (LLT, triangular solve, rank update) instead of Eigen's scalar simplicial LDLT
-// with indirect indexing. The work is ~2.3 m^3 flops per line: right for the `cpu` preset
-// (shorter side 16..31, m <= 93), wrong for `softgym` (up to 119 per side: m = 357), where the
-// sparse LDLT's nested-dissection-like fill wins.
+// with indirect indexing. The off-diagonal factor is zero above a staircase (line_cholesky.cpp),
+// which the solves skip: ~m^3 flops per line. Measured per setup (envs/cloth/README.md): right for
+// the `cpu` preset (shorter side 16..31, m <= 93); at `softgym` (110x100, m = 300) 0.28 s against
+// the sparse LDLT's 0.66 s, both far too slow for that preset's speed target.
 #pragma once
 
 #include <Eigen/Cholesky>
@@ -23,7 +24,8 @@ namespace loom::envs::cloth {
 class LineCholesky {
  public:
   // A dimx x dimy grid, particle p = row * dimx + col. Lines are rows if dimx <= dimy, else columns.
-  void init(int dimx, int dimy);
+  // col_block: columns per block of the staircase solves (a multiple of 3; 0: chosen by line size).
+  void init(int dimx, int dimy, int col_block = 0);
 
   int line_of(std::int32_t p) const { return rows_are_lines_ ? p / dimx_ : p % dimx_; }
   int index_in_line(std::int32_t p) const { return rows_are_lines_ ? p % dimx_ : p / dimx_; }
@@ -43,7 +45,7 @@ class LineCholesky {
   void solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const;
 
  private:
-  int  dimx_ = 0, dimy_ = 0, w_ = 0, nl_ = 0;
+  int  dimx_ = 0, dimy_ = 0, w_ = 0, nl_ = 0, cb_ = 12;
   bool rows_are_lines_ = true;
   std::vector<Eigen::MatrixXd> d_;    // [nl] m x m: diagonal line blocks, then their Cholesky factors
   std::vector<Eigen::MatrixXd> b_;    // [nl] m x m: P(line l, line l-1) (b_[0] unused)

@@ -248,12 +248,14 @@ Eigen::VectorXd dense_cholesky_solve(Eigen::MatrixXd a, Eigen::VectorXd b) {
 // stretch/shear neighbours), for both orientations (lines = rows, lines = columns).
 TEST(LineCholesky, SolvesLikeADenseCholesky) {
   // 13x17 and 17x13: lines of 39 unknowns, several of line_cholesky.cpp's column blocks
-  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{13, 17}, std::pair{17, 13}}) {
+  // column blocks of the staircase solves: the default, one particle, several, wider than a line
+  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{13, 17}, std::pair{17, 13}})
+  for (int col_block : {0, 3, 24, 96}) {
     const int       n = dimx * dimy;
     std::srand(11);
     Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * n, 3 * n);
     LineCholesky    lc;
-    lc.init(dimx, dimy);
+    lc.init(dimx, dimy, col_block);
     lc.set_zero();
     auto pair_block = [&](int p, int q) {
       const Eigen::Matrix3d b = 0.3 * Eigen::Matrix3d::Random();
@@ -281,7 +283,7 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
     lc.solve(b, x);
     const Eigen::VectorXd xd  = dense_cholesky_solve(a, b);
     const double          err = norm2(x - xd) / norm2(xd);
-    std::printf("%dx%d: |x - x_dense| / |x_dense| = %.2e\n", dimx, dimy, err);
+    std::printf("%dx%d, column block %d: |x - x_dense| / |x_dense| = %.2e\n", dimx, dimy, col_block, err);
     EXPECT_LT(err, 1e-12);
   }
   // not positive definite: reported, not a crash
