@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# loom against the PyTorch peer (../shared/peers/torch), in alternating rounds on one machine
+# (these hosts drift by 10-30 % between minutes, so each round runs both sides back to back).
+# Per round: the peer's training steps at 2 threads (its best) and its batch-1 DDPM-100 sampling
+# at 1 thread (its best), then loom's training at 2 threads and sampling at 1 and 2 threads.
+# Run it with nothing else on the machine; summarize with tools/peer_table.py OUT.
+#   usage: tools/peer_compare.sh [ROUNDS=3] [OUT=out/peer]   (LOOM=, PEER= override the binaries)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+rounds=${1:-3}; out=${2:-out/peer}
+loom=${LOOM:-build/release/tools/loom}; peer_py=${PEER:-../shared/peers/torch/dp_bench.py}
+mkdir -p "$out"
+OB=/usr/lib/x86_64-linux-gnu/openblas-openmp  # the peer's configuration (its README): AVX-512 OpenBLAS, heap kept mapped
+peer() {
+  GLIBC_TUNABLES=glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736 \
+  LD_LIBRARY_PATH=$OB OPENBLAS_CORETYPE=SkylakeX /usr/bin/python3 "$peer_py" "$@" > /dev/null 2>&1
+}
+for i in $(seq "$rounds"); do
+  date -u +"round $i %H:%M:%S UTC, load $(cut -d' ' -f1-3 /proc/loadavg)"
+  peer --threads 2 --configs state-small --train-batches 64,256 --skip-infer --warmup 1 --reps 3 --train-budget-s 10 --out "$out/peer_r${i}_train_small.json"
+  peer --threads 2 --configs state-paper --train-batches 256 --skip-infer --warmup 1 --reps 3 --train-budget-s 15 --out "$out/peer_r${i}_train_paper.json"
+  peer --threads 2 --configs image-small --train-batches 64 --skip-infer --warmup 1 --reps 3 --train-budget-s 10 --out "$out/peer_r${i}_train_image.json"
+  peer --threads 1 --configs state-small,state-paper,image-small --infer-batches 1 --infer-steps 100 --skip-train \
+    --warmup 1 --reps 3 --infer-budget-s 10 --out "$out/peer_r${i}_sample.json"
+  for mb in "unet-small 64" "unet-small 256" "unet-paper 256" "image-small 64"; do
+    set -- $mb
+    "$loom" --threads 2 profile model --model "$1" --batch "$2" --steps 3 --sample-batches 1 --ddpm-steps 100 \
+      --ddim-steps 10 > "$out/loom_r${i}_$1_b$2_t2.md" 2>&1
+  done
+  for m in unet-small unet-paper image-small; do
+    "$loom" --threads 1 profile model --model "$m" --batch 2 --steps 1 --sample-batches 1 --ddpm-steps 100 \
+      --ddim-steps 10 > "$out/loom_r${i}_${m}_sample_t1.md" 2>&1
+  done
+done
+date -u +"done %H:%M:%S UTC"
