@@ -140,10 +140,8 @@ __attribute__((target("avx512f"))) void dot_tile_avx512(std::int64_t k, const fl
   for (int i = 0; i < MI; ++i)
     for (int j = 0; j < NJ; ++j) acc[i][j] = _mm512_setzero_ps();
   // (no lambda for the step: GCC then keeps the accumulators in memory)
-  const std::int64_t kv = k / kDotLanes * kDotLanes;
-  for (std::int64_t p = 0; p <= kv; p += kDotLanes) {
-    if (p == kv && p == k) break;
-    const __mmask16 mask = p < kv ? static_cast<__mmask16>(0xFFFF) : static_cast<__mmask16>((1u << (k - kv)) - 1u);
+  for (std::int64_t p = 0; p < k; p += kDotLanes) {
+    const __mmask16 mask = k - p >= kDotLanes ? static_cast<__mmask16>(0xFFFF) : static_cast<__mmask16>((1u << (k - p)) - 1u);
     __m512          bv[NJ];
     // one operand is a weight matrix read once from memory: both are prefetched kDotPrefetch
     // floats ahead (16 instead of 5 GB/s per core, measured in docs/results.md)

@@ -14,6 +14,20 @@ namespace {
 // 0.54 s with 12 columns, 0.33 s with 48, 0.28 s with 96; envs/cloth/README.md)
 int default_col_block(int m) { return m > 150 ? 96 : 12; }
 
+// The off-diagonal factor ct_[l] = L_{l-1}^-1 P(l, l-1)^T is zero above a staircase: P(l, l-1)
+// couples a particle only to the same and the two adjacent indices of the previous line, so
+// column c of P(l, l-1)^T is zero above row 3 (c/3 - 1), and L^-1 (lower triangular) keeps it so.
+// Working in column blocks from that row on skips the zeros: the triangular solve and the rank
+// update cost ~m^3/3 and ~m^3/6 instead of m^3 and m^3/2 (docs/results.md, "line Cholesky").
+// fn(c0, w, r0, k): columns [c0, c0 + w) of an m x m block, nonzero in rows [r0, r0 + k = m).
+template <typename Fn>
+void for_staircase_blocks(int m, int cb, Fn&& fn) {
+  for (int c0 = 0; c0 < m; c0 += cb) {
+    const int r0 = 3 * std::max(0, c0 / 3 - 1);
+    fn(c0, std::min(cb, m - c0), r0, m - r0);
+  }
+}
+
 }  // namespace
 
 void LineCholesky::init(int dimx, int dimy, int col_block) {
@@ -58,48 +72,35 @@ void LineCholesky::set_pair(std::int32_t p, std::int32_t q, const Eigen::Matrix3
   }
 }
 
-namespace {
-
-// The off-diagonal factor ct_[l] = L_{l-1}^-1 P(l, l-1)^T is zero above a staircase: P(l, l-1)
-// couples a particle only to the same and the two adjacent indices of the previous line, so
-// column c of P(l, l-1)^T is zero above row 3 (c/3 - 1), and L^-1 (lower triangular) keeps it so.
-// Working in column blocks from that row on skips the zeros: the triangular solve and the rank
-// update cost ~m^3/3 and ~m^3/6 instead of m^3 and m^3/2 (docs/results.md, "line Cholesky").
-int first_row(int c) { return 3 * std::max(0, c / 3 - 1); }
-
-}  // namespace
-
 bool LineCholesky::factorize() {
   // Line by line: L_l L_l^T = D_l - C_l C_l^T with C_l = B_l L_{l-1}^-T, kept transposed as ct_[l]
   // (= L_{l-1}^-1 B_l^T) so both the rank update and the solves read it column-wise.
-  const int m = 3 * w_, cb = cb_;
+  const int m = 3 * w_;
   for (int l = 0; l < nl_; ++l) {
     auto& d = d_[static_cast<std::size_t>(l)];
     if (l > 0) {
       // lower triangle of D_l -= ct^T ct, a strip of cb_ rows at a time (the strip's part
       // right of the diagonal is written too and never read)
       const auto& ct = ct_[static_cast<std::size_t>(l)];
-      for (int c0 = 0; c0 < m; c0 += cb) {
-        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
-        d.block(c0, 0, c1 - c0, c1).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * ct.block(r0, 0, k, c1);
-      }
+      for_staircase_blocks(m, cb_, [&](int c0, int w, int r0, int k) {
+        d.block(c0, 0, w, c0 + w).noalias() -= ct.block(r0, c0, k, w).transpose() * ct.block(r0, 0, k, c0 + w);
+      });
     }
     Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>, Eigen::Lower> llt(d);  // in place: d's lower triangle becomes L_l
     if (llt.info() != Eigen::Success) return false;
     if (l + 1 < nl_) {
       auto& ct = ct_[static_cast<std::size_t>(l + 1)];
       ct       = b_[static_cast<std::size_t>(l + 1)].transpose();
-      for (int c0 = 0; c0 < m; c0 += cb) {
-        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
-        d.bottomRightCorner(k, k).triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, c1 - c0));
-      }
+      for_staircase_blocks(m, cb_, [&](int c0, int w, int r0, int k) {
+        d.bottomRightCorner(k, k).triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, w));
+      });
     }
   }
   return true;
 }
 
 void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
-  const int          m = 3 * w_, cb = cb_;
+  const int          m = 3 * w_;
   const std::int32_t n = dimx_ * dimy_;
   for (std::int32_t p = 0; p < n; ++p) y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p))) = b.segment<3>(3 * p);
   // forward: L_l y_l = b_l - C_l y_{l-1}
@@ -108,10 +109,9 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
     if (l > 0) {
       const auto& ct    = ct_[static_cast<std::size_t>(l)];
       const auto  yprev = y_.segment(static_cast<Eigen::Index>(l - 1) * m, m);
-      for (int c0 = 0; c0 < m; c0 += cb) {
-        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
-        yl.segment(c0, c1 - c0).noalias() -= ct.block(r0, c0, k, c1 - c0).transpose() * yprev.tail(k);
-      }
+      for_staircase_blocks(m, cb_, [&](int c0, int w, int r0, int k) {
+        yl.segment(c0, w).noalias() -= ct.block(r0, c0, k, w).transpose() * yprev.tail(k);
+      });
     }
     d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().solveInPlace(yl);
   }
@@ -121,10 +121,9 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
     if (l + 1 < nl_) {
       const auto& ct    = ct_[static_cast<std::size_t>(l + 1)];
       const auto  ynext = y_.segment(static_cast<Eigen::Index>(l + 1) * m, m);
-      for (int c0 = 0; c0 < m; c0 += cb) {
-        const int c1 = std::min(m, c0 + cb), r0 = first_row(c0), k = m - r0;
-        yl.tail(k).noalias() -= ct.block(r0, c0, k, c1 - c0) * ynext.segment(c0, c1 - c0);
-      }
+      for_staircase_blocks(m, cb_, [&](int c0, int w, int r0, int k) {
+        yl.tail(k).noalias() -= ct.block(r0, c0, k, w) * ynext.segment(c0, w);
+      });
     }
     d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().transpose().solveInPlace(yl);
   }
