@@ -12,6 +12,7 @@
 #include <cstring>
 #include <memory>
 #include <mutex>
+#include <stdexcept>
 
 #include "common/error.h"
 
@@ -126,7 +127,7 @@ using DotTile = void (*)(std::int64_t k, const float* a, std::int64_t lda, const
                          std::int64_t rs, std::int64_t cs);
 
 #if defined(__x86_64__) && defined(__GNUC__)
-#define LOOM_HAVE_AVX512_TILES 1
+#define LOOM_HAVE_X86_TILES 1
 // Compiled for AVX-512 whatever the build's -march (debug builds and tests run it too) and chosen
 // at run time. GCC 12 warns falsely about the undefined vectors inside its own intrinsics.
 #pragma GCC diagnostic push
@@ -162,6 +163,46 @@ __attribute__((target("avx512f"))) void dot_tile_avx512(std::int64_t k, const fl
   for (int i = 0; i < MI; ++i)
     for (int j = 0; j < NJ; ++j) c[i * rs + j * cs] = _mm512_reduce_add_ps(acc[i][j]);  // the tree 8, 4, 2, 1
 }
+
+// The same sums with AVX2 + FMA: each 16-lane accumulator is two 8-lane halves (lanes 0-7, 8-15),
+// so every lane sees the same fused multiply-adds as in the AVX-512 tile and the reduction
+// (8: lo + hi, then 4, 2, 1) is the same tree: bit-identical results. 16 ymm registers hold at
+// most 4 accumulators (8 halves), hence tiles of 1 x 4 and 2 x 2.
+template <int MI, int NJ>
+__attribute__((target("avx2,fma"))) void dot_tile_avx2(std::int64_t k, const float* a, std::int64_t lda,
+                                                       const float* b, std::int64_t ldb, float* c, std::int64_t rs,
+                                                       std::int64_t cs) {
+  static_assert(MI * NJ <= 4, "accumulators beyond 16 ymm registers spill");
+  __m256 lo[MI][NJ], hi[MI][NJ];
+  for (int i = 0; i < MI; ++i)
+    for (int j = 0; j < NJ; ++j) lo[i][j] = hi[i][j] = _mm256_setzero_ps();
+  const __m256i iota_lo = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), iota_hi = _mm256_setr_epi32(8, 9, 10, 11, 12, 13, 14, 15);
+  for (std::int64_t p = 0; p < k; p += kDotLanes) {
+    const __m256i left = _mm256_set1_epi32(static_cast<int>(std::min<std::int64_t>(k - p, kDotLanes)));
+    const __m256i mlo = _mm256_cmpgt_epi32(left, iota_lo), mhi = _mm256_cmpgt_epi32(left, iota_hi);
+#pragma GCC unroll 4
+    for (int j = 0; j < NJ; ++j) _mm_prefetch(reinterpret_cast<const char*>(b + j * ldb + p + kDotPrefetch), _MM_HINT_T0);
+#pragma GCC unroll 4
+    for (int i = 0; i < MI; ++i) _mm_prefetch(reinterpret_cast<const char*>(a + i * lda + p + kDotPrefetch), _MM_HINT_T0);
+#pragma GCC unroll 4
+    for (int i = 0; i < MI; ++i) {
+      const __m256 alo = _mm256_maskload_ps(a + i * lda + p, mlo), ahi = _mm256_maskload_ps(a + i * lda + p + 8, mhi);
+#pragma GCC unroll 4
+      for (int j = 0; j < NJ; ++j) {
+        lo[i][j] = _mm256_fmadd_ps(alo, _mm256_maskload_ps(b + j * ldb + p, mlo), lo[i][j]);
+        hi[i][j] = _mm256_fmadd_ps(ahi, _mm256_maskload_ps(b + j * ldb + p + 8, mhi), hi[i][j]);
+      }
+    }
+  }
+  for (int i = 0; i < MI; ++i)
+    for (int j = 0; j < NJ; ++j) {
+      const __m256 s8 = _mm256_add_ps(lo[i][j], hi[i][j]);
+      const __m128 s4 = _mm_add_ps(_mm256_castps256_ps128(s8), _mm256_extractf128_ps(s8, 1));
+      const __m128 s2 = _mm_add_ps(s4, _mm_movehl_ps(s4, s4));
+      const __m128 s1 = _mm_add_ss(s2, _mm_shuffle_ps(s2, s2, 1));
+      c[i * rs + j * cs] = _mm_cvtss_f32(s1);
+    }
+}
 #pragma GCC diagnostic pop
 #endif
 
@@ -188,8 +229,10 @@ void dot_tile_portable(std::int64_t k, const float* a, std::int64_t lda, const f
         {F<3, 1>, F<3, 2>, F<3, 3>, F<3, 4>}, {F<4, 1>, F<4, 2>, F<4, 3>, F<4, 4>}          \
   }
 const DotTile kPortableTiles[4][4] = LOOM_DOT_TILES(dot_tile_portable);
-#if LOOM_HAVE_AVX512_TILES
+#if LOOM_HAVE_X86_TILES
 const DotTile kAvx512Tiles[4][4] = LOOM_DOT_TILES(dot_tile_avx512);
+const DotTile kAvx2RowTiles[4]    = {dot_tile_avx2<1, 1>, dot_tile_avx2<1, 2>, dot_tile_avx2<1, 3>, dot_tile_avx2<1, 4>};
+const DotTile kAvx2PairTiles[2]   = {dot_tile_avx2<2, 1>, dot_tile_avx2<2, 2>};
 #endif
 #undef LOOM_DOT_TILES
 
@@ -201,7 +244,36 @@ void dots_with(const DotTile (&tiles)[4][4], std::int64_t m, std::int64_t n, std
           k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
 }
 
+#if LOOM_HAVE_X86_TILES
+// Pairs of rows in 2 x 2 tiles, a last odd row in 1 x 4 tiles.
+void dots_avx2(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+               std::int64_t ldb, float* c, std::int64_t rs, std::int64_t cs) {
+  std::int64_t i = 0;
+  for (; i + 2 <= m; i += 2)
+    for (std::int64_t j = 0; j < n; j += 2)
+      kAvx2PairTiles[std::min<std::int64_t>(2, n - j) - 1](k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
+  if (i < m)
+    for (std::int64_t j = 0; j < n; j += 4)
+      kAvx2RowTiles[std::min<std::int64_t>(4, n - j) - 1](k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
+}
+#endif
+
 }  // namespace
+
+bool dot_kernel_available(DotKernel kernel) {
+  switch (kernel) {
+    case DotKernel::best:
+    case DotKernel::portable: return true;
+#if LOOM_HAVE_X86_TILES
+    case DotKernel::avx512: return __builtin_cpu_supports("avx512f");
+    case DotKernel::avx2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+#else
+    case DotKernel::avx512:
+    case DotKernel::avx2: return false;
+#endif
+  }
+  return false;
+}
 
 // Measured (docs/results.md, "GEMM backends"): on the U-Net's shapes libxsmm's JIT kernels are the
 // fastest allocation-free choice (about 1.6x Eigen's, 2.2x OpenBLAS's AVX2 kernels that
@@ -238,18 +310,27 @@ void sgemm(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, flo
   sgemm_with(GemmBackend::automatic, ta, tb, m, n, k, alpha, a, lda, b, ldb, beta, c, ldc);
 }
 
-void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
-             std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
-#if LOOM_HAVE_AVX512_TILES
-  static const bool avx512 = __builtin_cpu_supports("avx512f");
-  if (avx512) return dots_with(kAvx512Tiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+void dots_nt_with(DotKernel kernel, std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
+                  const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
+  if (kernel == DotKernel::best) {
+    static const DotKernel fastest = dot_kernel_available(DotKernel::avx512) ? DotKernel::avx512
+                                     : dot_kernel_available(DotKernel::avx2) ? DotKernel::avx2
+                                                                             : DotKernel::portable;
+    kernel = fastest;
+  }
+  if (!dot_kernel_available(kernel)) throw std::invalid_argument("dots_nt_with: this CPU cannot run the kernel asked for");
+  switch (kernel) {
+#if LOOM_HAVE_X86_TILES
+    case DotKernel::avx512: return dots_with(kAvx512Tiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+    case DotKernel::avx2: return dots_avx2(m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
 #endif
-  dots_with(kPortableTiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+    default: return dots_with(kPortableTiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+  }
 }
 
-void dots_nt_portable(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
-                      const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
-  dots_with(kPortableTiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
+void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
+             std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
+  dots_nt_with(DotKernel::best, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);
 }
 
 void dots_nt_ref(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,

@@ -49,9 +49,14 @@ void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int6
 void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
              std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
 
-// What dots_nt runs on a CPU without AVX-512 (tests run both): the same lane-wise sums in plain C++.
-void dots_nt_portable(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
-                      const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
+// dots_nt's kernels: the same lane-wise sums with AVX-512 tiles (up to 4 x 4), AVX2 + FMA tiles
+// (1 x 4 and 2 x 2; bit-identical to AVX-512's) or plain C++ (portable; its products and sums may
+// round separately). `best` is the fastest this CPU runs, chosen once at run time, whatever -march
+// the build used. dots_nt_with throws std::invalid_argument for a kernel this CPU cannot run.
+enum class DotKernel { best, avx512, avx2, portable };
+bool dot_kernel_available(DotKernel kernel);
+void dots_nt_with(DotKernel kernel, std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
+                  const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
 
 // Reference for dots_nt (tests): the same sums in double.
 void dots_nt_ref(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,

@@ -16,12 +16,15 @@ void mish_ref(const KernelCtx& c) {
   }
 }
 
-// fast: Eigen's vectorised exp/log1p/tanh over flat chunks. exp is taken of min(x, 20): above
-// 20, tanh(softplus(x)) is 1.0f anyway, and Eigen's log1p(inf) would give NaN.
+// fast: one exp instead of exp, log1p and tanh. With e = exp(x) and n = e (e + 2),
+// tanh(softplus(x)) = ((1 + e)^2 - 1) / ((1 + e)^2 + 1) = n / (n + 2). exp is taken of min(x, 20):
+// above 20, n / (n + 2) is 1.0f anyway, and n stays finite.
 void mish_fast(const KernelCtx& c) {
   for_blocks(c.par, out_shape(c).numel(), 8192, [&](std::int64_t lo, std::int64_t hi) {
     const auto x = CMapA(in(c, 0) + lo, hi - lo);
-    MapA(c.out + lo, hi - lo) = x * x.min(20.0f).exp().log1p().tanh();
+    const auto e = x.min(20.0f).exp();
+    const auto n = e * (e + 2.0f);
+    MapA(c.out + lo, hi - lo) = x * n / (n + 2.0f);
   });
 }
 
@@ -36,18 +39,20 @@ void mish_backward_ref(const KernelCtx& c) {
   }
 }
 
-// chunks of kChunk on the stack: no allocation while the graph runs
+// d mish / dx = t + x sigmoid(x) (1 - t^2) with t = n / (n + 2) as in mish_fast, sigmoid(x) =
+// e / (1 + e) and 1 - t^2 = 4 (n + 1) / (n + 2)^2: one exp. Chunks of kChunk on the stack.
 void mish_backward_fast(const KernelCtx& c) {
   constexpr std::int64_t kChunk = 256;
   for_blocks(c.par, out_shape(c).numel(), 8192, [&](std::int64_t lo, std::int64_t hi) {
-    Eigen::Array<float, kChunk, 1> t, s;
+    Eigen::Array<float, kChunk, 1> e, n;
     for (std::int64_t i = lo; i < hi; i += kChunk) {
-      const std::int64_t n  = std::min(kChunk, hi - i);
-      const auto         dy = CMapA(in(c, 0) + i, n);
-      const auto         x  = CMapA(in(c, 1) + i, n);
-      t.head(n)             = x.min(20.0f).exp().log1p().tanh();
-      s.head(n)             = 1.0f / (1.0f + (-x).exp());
-      MapA(c.out + i, n)    = dy * (t.head(n) + x * s.head(n) * (1.0f - t.head(n) * t.head(n)));
+      const std::int64_t len = std::min(kChunk, hi - i);
+      const auto         dy  = CMapA(in(c, 0) + i, len);
+      const auto         x   = CMapA(in(c, 1) + i, len);
+      e.head(len)            = x.min(20.0f).exp();
+      n.head(len)            = e.head(len) * (e.head(len) + 2.0f);
+      const auto d           = n.head(len) + 2.0f;
+      MapA(c.out + i, len)   = dy * (n.head(len) / d + x * (e.head(len) / (1.0f + e.head(len))) * (4.0f * (n.head(len) + 1.0f)) / (d * d));
     }
   });
 }

@@ -10,11 +10,21 @@ cd "$(dirname "$0")/.."
 rounds=${1:-3}; out=${2:-out/peer}
 loom=${LOOM:-build/release/tools/loom}; peer_py=${PEER:-../shared/peers/torch/dp_bench.py}
 mkdir -p "$out"
-OB=/usr/lib/x86_64-linux-gnu/openblas-openmp  # the peer's configuration (its README): AVX-512 OpenBLAS, heap kept mapped
+# The peer's configuration (its README): OpenBLAS-openmp, the heap kept mapped, and OpenBLAS's AVX-512
+# kernels where the CPU has AVX-512 (OpenBLAS 0.3.21 does not recognise Zen 5); elsewhere OpenBLAS
+# picks its kernels itself (SkylakeX kernels would die of an illegal instruction).
+OB=/usr/lib/x86_64-linux-gnu/openblas-openmp
+coretype=()
+grep -qw avx512f /proc/cpuinfo && coretype=(OPENBLAS_CORETYPE=SkylakeX)
 peer() {
-  GLIBC_TUNABLES=glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736 \
-  LD_LIBRARY_PATH=$OB OPENBLAS_CORETYPE=SkylakeX /usr/bin/python3 "$peer_py" "$@" > /dev/null 2>&1
+  env GLIBC_TUNABLES=glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736 \
+    LD_LIBRARY_PATH=$OB "${coretype[@]}" /usr/bin/python3 "$peer_py" "$@" > /dev/null 2>> "$out/peer_stderr.log" ||
+    echo "peer failed: $* (see $out/peer_stderr.log)" >&2
 }
+# which machine: the targets and ratios depend on it (AVX-512 or not, memory bandwidth)
+echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2-), family $(grep -m1 'cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' ')" \
+  "model $(grep -m1 '^model[[:space:]]' /proc/cpuinfo | cut -d: -f2 | tr -d ' '), $(grep -qw avx512f /proc/cpuinfo && echo AVX-512 || echo 'AVX2, no AVX-512')," \
+  "$(nproc) cpus; OpenBLAS: ${coretype[*]:-its own choice}" | tee "$out/machine.txt"
 for i in $(seq "$rounds"); do
   date -u +"round $i %H:%M:%S UTC, load $(cut -d' ' -f1-3 /proc/loadavg)"
   peer --threads 2 --configs state-small --train-batches 64,256 --skip-infer --warmup 1 --reps 3 --train-budget-s 10 --out "$out/peer_r${i}_train_small.json"

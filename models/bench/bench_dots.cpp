@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <utility>
 #include <vector>
 
 #include "graph/rng.h"
@@ -36,7 +37,16 @@ int main(int argc, char** argv) {
       {"conv1d 128 <- 128x5, To 8", 128, 8, 640, false},
       {"conv1d 64 <- 64x5, To 16", 64, 16, 320, false},
   };
-  std::printf("| product | weights MB | dots_nt us | dots_nt GB/s | sgemm us | sgemm GB/s |\n|---|---:|---:|---:|---:|---:|\n");
+  // every dots_nt kernel this CPU runs, then sgemm
+  std::vector<std::pair<const char*, ops::DotKernel>> kernels;
+  for (auto [name, kernel] : {std::pair{"avx512", ops::DotKernel::avx512}, std::pair{"avx2", ops::DotKernel::avx2},
+                              std::pair{"portable", ops::DotKernel::portable}})
+    if (ops::dot_kernel_available(kernel)) kernels.emplace_back(name, kernel);
+  std::printf("| product | weights MB |");
+  for (auto& kn : kernels) std::printf(" dots_nt %s us (GB/s) |", kn.first);
+  std::printf(" sgemm us (GB/s) |\n|---|---:|");
+  for (std::size_t i = 0; i <= kernels.size(); ++i) std::printf("---:|");
+  std::printf("\n");
   for (const Shape& s : shapes) {
     graph::Rng                      rng(7);
     const long                      wsize = s.weights_are_b ? s.n * s.k : s.m * s.k;
@@ -57,15 +67,20 @@ int main(int argc, char** argv) {
         for (int i = 0; i < copies; ++i) f(w[static_cast<std::size_t>(i)].data());
       return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count() / reps / copies;
     };
-    double td = 0, tg = 0;
-    if (s.weights_are_b) {  // linear: C [m, n] = x W^T (matmul's layout: B transposed)
-      td = time([&](const float* wp) { ops::dots_nt(s.m, s.n, s.k, other.data(), s.k, wp, s.k, c.data(), s.n, 1); });
-      tg = time([&](const float* wp) { ops::sgemm(false, true, s.m, s.n, s.k, 1.0f, other.data(), s.k, wp, s.k, 0.0f, c.data(), s.n); });
-    } else {  // conv: C [co, To] = W [co, ci*k] cols [ci*k, To] (conv1d's im2col layout)
-      td = time([&](const float* wp) { ops::dots_nt(s.m, s.n, s.k, wp, s.k, other.data(), s.k, c.data(), s.n, 1); });
-      tg = time([&](const float* wp) { ops::sgemm(false, false, s.m, s.n, s.k, 1.0f, wp, s.k, other_t.data(), s.n, 0.0f, c.data(), s.n); });
-    }
     const double mb = static_cast<double>(wsize) * 4e-6;
-    std::printf("| %s | %.2f | %.1f | %.1f | %.1f | %.1f |\n", s.what, mb, td, mb * 1e3 / td, tg, mb * 1e3 / tg);
+    std::printf("| %s | %.2f |", s.what, mb);
+    auto print = [&](double us) { std::printf(" %.1f (%.1f) |", us, mb * 1e3 / us); };
+    for (auto& kn : kernels) {
+      const ops::DotKernel kernel = kn.second;
+      if (s.weights_are_b)  // linear: C [m, n] = x W^T (matmul's layout: B transposed)
+        print(time([&](const float* wp) { ops::dots_nt_with(kernel, s.m, s.n, s.k, other.data(), s.k, wp, s.k, c.data(), s.n, 1); }));
+      else  // conv: C [co, To] = W [co, ci*k] cols [ci*k, To] (conv1d's im2col layout)
+        print(time([&](const float* wp) { ops::dots_nt_with(kernel, s.m, s.n, s.k, wp, s.k, other.data(), s.k, c.data(), s.n, 1); }));
+    }
+    if (s.weights_are_b)
+      print(time([&](const float* wp) { ops::sgemm(false, true, s.m, s.n, s.k, 1.0f, other.data(), s.k, wp, s.k, 0.0f, c.data(), s.n); }));
+    else
+      print(time([&](const float* wp) { ops::sgemm(false, false, s.m, s.n, s.k, 1.0f, wp, s.k, other_t.data(), s.n, 0.0f, c.data(), s.n); }));
+    std::printf("\n");
   }
 }

@@ -49,6 +49,9 @@ TEST(Broadcast, ExpandAndSumTo) {
 TEST(Mish, FastMatchesRefGradientsAndSplits) {
   check_all({.inputs = {{{4, 50}, -8.0f, 8.0f}}, .build = [](const std::vector<Tensor>& x) { return ops::mish(x[0]); },
              .fast_tol = 1e-5f});
+  // the saturated ends (the fast kernels clamp exp's argument at 20; below about -87 it underflows)
+  check_all({.inputs = {{{4, 50}, -120.0f, 60.0f}}, .build = [](const std::vector<Tensor>& x) { return ops::mish(x[0]); },
+             .fast_tol = 1e-5f});
 }
 
 TEST(Mish, MatchesTorchGoldenIncludingLargeInputs) {

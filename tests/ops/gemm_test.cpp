@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cmath>
+#include <stdexcept>
 #include <thread>
 #include <vector>
 
@@ -105,10 +106,28 @@ TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
         dots_nt(1, 1, k, a.data() + i * lda, lda, b.data() + j * ldb, ldb, &alone, 1, 1);
         EXPECT_EQ(got, alone) << m << "x" << n << "x" << k << " at " << i << "," << j;
       }
-    std::vector<float> portable(c.size());  // the path of CPUs without AVX-512: the same sums
-    dots_nt_portable(m, n, k, a.data(), lda, b.data(), ldb, portable.data(), n, 1);
-    for (std::size_t e = 0; e < c.size(); ++e) EXPECT_NEAR(portable[e], c[e], 1e-6 * std::sqrt(static_cast<double>(k)) + 1e-7);
+    // every kernel this CPU runs: the AVX2 tiles give the AVX-512 tiles' bits, the portable loop
+    // (products and sums may round separately) stays within rounding
+    for (DotKernel kernel : {DotKernel::avx512, DotKernel::avx2, DotKernel::portable}) {
+      if (!dot_kernel_available(kernel)) continue;
+      std::vector<float> other(c.size());
+      dots_nt_with(kernel, m, n, k, a.data(), lda, b.data(), ldb, other.data(), n, 1);
+      for (std::size_t e = 0; e < c.size(); ++e) {
+        if (kernel == DotKernel::portable)
+          EXPECT_NEAR(other[e], c[e], 1e-6 * std::sqrt(static_cast<double>(k)) + 1e-7);
+        else
+          EXPECT_EQ(other[e], c[e]) << "kernel " << static_cast<int>(kernel) << ", " << m << "x" << n << "x" << k;
+      }
+    }
   }
+}
+
+TEST(DotsNt, RefusesAKernelThisCpuCannotRun) {
+  float a = 1, b = 2, c = 0;
+  for (DotKernel kernel : {DotKernel::avx512, DotKernel::avx2})
+    if (!dot_kernel_available(kernel)) EXPECT_THROW(dots_nt_with(kernel, 1, 1, 1, &a, 1, &b, 1, &c, 1, 1), std::invalid_argument);
+  dots_nt_with(DotKernel::portable, 1, 1, 1, &a, 1, &b, 1, &c, 1, 1);
+  EXPECT_EQ(c, 2.0f);
 }
 
 }  // namespace
