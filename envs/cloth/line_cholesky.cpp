@@ -30,7 +30,8 @@ void for_staircase_blocks(int m, int cb, Fn&& fn) {
 
 }  // namespace
 
-void LineCholesky::init(int dimx, int dimy, int col_block) {
+template <typename Scalar>
+void LineCholeskyT<Scalar>::init(int dimx, int dimy, int col_block) {
   LOOM_CHECK(dimx >= 1 && dimy >= 1, "LineCholesky grid must be at least 1x1, got {}x{}", dimx, dimy);
   dimx_           = dimx;
   dimy_           = dimy;
@@ -40,39 +41,43 @@ void LineCholesky::init(int dimx, int dimy, int col_block) {
   const int m     = 3 * w_;
   LOOM_CHECK(col_block >= 0 && col_block % 3 == 0, "LineCholesky column block must be a multiple of 3, got {}", col_block);
   cb_             = col_block > 0 ? col_block : default_col_block(m);
-  d_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
-  b_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
-  ct_.assign(static_cast<std::size_t>(nl_), Eigen::MatrixXd::Zero(m, m));
+  d_.assign(static_cast<std::size_t>(nl_), Matrix::Zero(m, m));
+  b_.assign(static_cast<std::size_t>(nl_), Matrix::Zero(m, m));
+  ct_.assign(static_cast<std::size_t>(nl_), Matrix::Zero(m, m));
   y_.resize(3 * static_cast<Eigen::Index>(dimx) * dimy);
 }
 
-void LineCholesky::set_zero() {
+template <typename Scalar>
+void LineCholeskyT<Scalar>::set_zero() {
   for (auto& d : d_) d.setZero();
   for (auto& b : b_) b.setZero();
 }
 
-void LineCholesky::set_diag(std::int32_t p, const Eigen::Matrix3d& b) {
+template <typename Scalar>
+void LineCholeskyT<Scalar>::set_diag(std::int32_t p, const Eigen::Matrix3d& b) {
   const int i = 3 * index_in_line(p);
-  d_[static_cast<std::size_t>(line_of(p))].block<3, 3>(i, i) = b;
+  d_[static_cast<std::size_t>(line_of(p))].template block<3, 3>(i, i) = b.cast<Scalar>();
 }
 
-void LineCholesky::set_pair(std::int32_t p, std::int32_t q, const Eigen::Matrix3d& b) {
+template <typename Scalar>
+void LineCholeskyT<Scalar>::set_pair(std::int32_t p, std::int32_t q, const Eigen::Matrix3d& b) {
   const int lp = line_of(p), lq = line_of(q), ip = 3 * index_in_line(p), iq = 3 * index_in_line(q);
   if (lp == lq) {
     auto& d = d_[static_cast<std::size_t>(lp)];
-    d.block<3, 3>(ip, iq) = b;
-    d.block<3, 3>(iq, ip) = b.transpose();
+    d.template block<3, 3>(ip, iq) = b.cast<Scalar>();
+    d.template block<3, 3>(iq, ip) = b.transpose().cast<Scalar>();
   } else if (lp == lq + 1) {
     LOOM_CHECK(std::abs(ip - iq) <= 3, "LineCholesky: particles {} and {} in adjacent lines are more than one index apart", p, q);
-    b_[static_cast<std::size_t>(lp)].block<3, 3>(ip, iq) = b;
+    b_[static_cast<std::size_t>(lp)].template block<3, 3>(ip, iq) = b.cast<Scalar>();
   } else {
     LOOM_CHECK(lq == lp + 1 && std::abs(ip - iq) <= 3,
                "LineCholesky: particles {} and {} are not in the same line or adjacent ones at most one index apart", p, q);
-    b_[static_cast<std::size_t>(lq)].block<3, 3>(iq, ip) = b.transpose();
+    b_[static_cast<std::size_t>(lq)].template block<3, 3>(iq, ip) = b.transpose().cast<Scalar>();
   }
 }
 
-bool LineCholesky::factorize() {
+template <typename Scalar>
+bool LineCholeskyT<Scalar>::factorize() {
   // Line by line: L_l L_l^T = D_l - C_l C_l^T with C_l = B_l L_{l-1}^-T, kept transposed as ct_[l]
   // (= L_{l-1}^-1 B_l^T) so both the rank update and the solves read it column-wise.
   const int m = 3 * w_;
@@ -86,23 +91,24 @@ bool LineCholesky::factorize() {
         d.block(c0, 0, w, c0 + w).noalias() -= ct.block(r0, c0, k, w).transpose() * ct.block(r0, 0, k, c0 + w);
       });
     }
-    Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>, Eigen::Lower> llt(d);  // in place: d's lower triangle becomes L_l
+    Eigen::LLT<Eigen::Ref<Matrix>, Eigen::Lower> llt(d);  // in place: d's lower triangle becomes L_l
     if (llt.info() != Eigen::Success) return false;
     if (l + 1 < nl_) {
       auto& ct = ct_[static_cast<std::size_t>(l + 1)];
       ct       = b_[static_cast<std::size_t>(l + 1)].transpose();
       for_staircase_blocks(m, cb_, [&](int c0, int w, int r0, int k) {
-        d.bottomRightCorner(k, k).triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, w));
+        d.bottomRightCorner(k, k).template triangularView<Eigen::Lower>().solveInPlace(ct.block(r0, c0, k, w));
       });
     }
   }
   return true;
 }
 
-void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
+template <typename Scalar>
+void LineCholeskyT<Scalar>::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
   const int          m = 3 * w_;
   const std::int32_t n = dimx_ * dimy_;
-  for (std::int32_t p = 0; p < n; ++p) y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p))) = b.segment<3>(3 * p);
+  for (std::int32_t p = 0; p < n; ++p) y_.template segment<3>(3 * (line_of(p) * w_ + index_in_line(p))) = b.segment<3>(3 * p).template cast<Scalar>();
   // forward: L_l y_l = b_l - C_l y_{l-1}
   for (int l = 0; l < nl_; ++l) {
     auto yl = y_.segment(static_cast<Eigen::Index>(l) * m, m);
@@ -113,7 +119,7 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
         yl.segment(c0, w).noalias() -= ct.block(r0, c0, k, w).transpose() * yprev.tail(k);
       });
     }
-    d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().solveInPlace(yl);
+    d_[static_cast<std::size_t>(l)].template triangularView<Eigen::Lower>().solveInPlace(yl);
   }
   // backward: L_l^T x_l = y_l - C_{l+1}^T x_{l+1}
   for (int l = nl_ - 1; l >= 0; --l) {
@@ -125,10 +131,13 @@ void LineCholesky::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const {
         yl.tail(k).noalias() -= ct.block(r0, c0, k, w) * ynext.segment(c0, w);
       });
     }
-    d_[static_cast<std::size_t>(l)].triangularView<Eigen::Lower>().transpose().solveInPlace(yl);
+    d_[static_cast<std::size_t>(l)].template triangularView<Eigen::Lower>().transpose().solveInPlace(yl);
   }
   x.resize(3 * n);
-  for (std::int32_t p = 0; p < n; ++p) x.segment<3>(3 * p) = y_.segment<3>(3 * (line_of(p) * w_ + index_in_line(p)));
+  for (std::int32_t p = 0; p < n; ++p) x.segment<3>(3 * p) = y_.template segment<3>(3 * (line_of(p) * w_ + index_in_line(p))).template cast<double>();
 }
+
+template class LineCholeskyT<float>;
+template class LineCholeskyT<double>;
 
 }  // namespace loom::envs::cloth

@@ -11,6 +11,11 @@
 // which the solves skip: ~m^3 flops per line. Measured per setup (envs/cloth/README.md): right for
 // the `cpu` preset (shorter side 16..31, m <= 93); at `softgym` (110x100, m = 300) 0.28 s against
 // the sparse LDLT's 0.66 s, both far too slow for that preset's speed target.
+//
+// Scalar: the factor's precision. CVODE's modified Newton applies P^-1 once per iteration and its
+// convergence test absorbs what P leaves out (friction's direction, lumped contacts), which is far
+// more than float's rounding, so the env factors in float (twice the SIMD lanes, half the bytes);
+// the double version stays for tests and comparisons.
 #pragma once
 
 #include <Eigen/Cholesky>
@@ -21,7 +26,8 @@
 
 namespace loom::envs::cloth {
 
-class LineCholesky {
+template <typename Scalar>
+class LineCholeskyT {
  public:
   // A dimx x dimy grid, particle p = row * dimx + col. Lines are rows if dimx <= dimy, else columns.
   // col_block: columns per block of the staircase solves (a multiple of 3; 0: chosen by line size).
@@ -47,10 +53,14 @@ class LineCholesky {
  private:
   int  dimx_ = 0, dimy_ = 0, w_ = 0, nl_ = 0, cb_ = 12;
   bool rows_are_lines_ = true;
-  std::vector<Eigen::MatrixXd> d_;    // [nl] m x m: diagonal line blocks, then their Cholesky factors
-  std::vector<Eigen::MatrixXd> b_;    // [nl] m x m: P(line l, line l-1) (b_[0] unused)
-  std::vector<Eigen::MatrixXd> ct_;   // [nl] m x m: L_{l-1}^-1 P(l, l-1)^T, the factor's off-diagonal block transposed
-  mutable Eigen::VectorXd      y_;    // [3n] scratch in line order
+  using Matrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>;
+  using Vector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
+  std::vector<Matrix> d_;   // [nl] m x m: diagonal line blocks, then their Cholesky factors
+  std::vector<Matrix> b_;   // [nl] m x m: P(line l, line l-1) (b_[0] unused)
+  std::vector<Matrix> ct_;  // [nl] m x m: L_{l-1}^-1 P(l, l-1)^T, the factor's off-diagonal block transposed
+  mutable Vector      y_;   // [3n] scratch in line order
 };
+
+using LineCholesky = LineCholeskyT<float>;  // what the env uses (see above)
 
 }  // namespace loom::envs::cloth

@@ -246,7 +246,9 @@ Eigen::VectorXd dense_cholesky_solve(Eigen::MatrixXd a, Eigen::VectorXd b) {
 // The block-tridiagonal Cholesky against a dense Cholesky of the same matrix: a random symmetric
 // positive definite matrix with the grid's pattern (3x3 blocks between each particle and its
 // stretch/shear neighbours), for both orientations (lines = rows, lines = columns).
-TEST(LineCholesky, SolvesLikeADenseCholesky) {
+// the double factor to 1e-12; the env's float factor to float's rounding (a preconditioner)
+template <typename Scalar>
+void check_line_cholesky_against_dense(double tol) {
   // 13x17 and 17x13: lines of 39 unknowns, several of line_cholesky.cpp's column blocks
   // column blocks of the staircase solves: the default, one particle, several, wider than a line
   for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{13, 17}, std::pair{17, 13}})
@@ -254,7 +256,7 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
     const int       n = dimx * dimy;
     std::srand(11);
     Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * n, 3 * n);
-    LineCholesky    lc;
+    LineCholeskyT<Scalar> lc;
     lc.init(dimx, dimy, col_block);
     lc.set_zero();
     auto pair_block = [&](int p, int q) {
@@ -283,9 +285,14 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
     lc.solve(b, x);
     const Eigen::VectorXd xd  = dense_cholesky_solve(a, b);
     const double          err = norm2(x - xd) / norm2(xd);
-    std::printf("%dx%d, column block %d: |x - x_dense| / |x_dense| = %.2e\n", dimx, dimy, col_block, err);
-    EXPECT_LT(err, 1e-12);
+    std::printf("%s %dx%d, column block %d: |x - x_dense| / |x_dense| = %.2e\n", sizeof(Scalar) == 4 ? "float" : "double", dimx, dimy, col_block, err);
+    EXPECT_LT(err, tol);
   }
+}
+
+TEST(LineCholesky, SolvesLikeADenseCholesky) {
+  check_line_cholesky_against_dense<double>(1e-12);
+  check_line_cholesky_against_dense<float>(1e-6);  // measured ~1.1e-7
   // not positive definite: reported, not a crash
   LineCholesky lc;
   lc.init(2, 2);
@@ -300,7 +307,8 @@ TEST(LineCholesky, SolvesLikeADenseCholesky) {
 }
 
 // On a cloth with every spring in tension (nothing for line_cholesky to clamp) and bend springs
-// lumped in both, the line Cholesky and Eigen's sparse LDLT precondition with the same matrix.
+// lumped in both, the line Cholesky and Eigen's sparse LDLT precondition with the same matrix
+// (to float's rounding: the env's line factor is float; measured ~4e-7).
 TEST(ClothSundials, LineCholeskyAndSparseLdltAgree) {
   for (const auto& [dimx, dimy] : {std::pair{6, 9}, std::pair{9, 6}}) {
     ClothModel m(dimx, dimy, 0.025, {});
@@ -322,7 +330,7 @@ TEST(ClothSundials, LineCholeskyAndSparseLdltAgree) {
     }
     const double err = norm2(z[0] - z[1]) / norm2(z[1]);
     std::printf("%dx%d: |z_line - z_ldlt| / |z_ldlt| = %.2e\n", dimx, dimy, err);
-    EXPECT_LT(err, 1e-9);
+    EXPECT_LT(err, 1e-5);
   }
 }
 
