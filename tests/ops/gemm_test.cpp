@@ -113,10 +113,11 @@ TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
       std::vector<float> other(c.size());
       dots_nt_with(kernel, m, n, k, a.data(), lda, b.data(), ldb, other.data(), n, 1);
       for (std::size_t e = 0; e < c.size(); ++e) {
-        if (kernel == DotKernel::portable)
+        if (kernel == DotKernel::portable) {
           EXPECT_NEAR(other[e], c[e], 1e-6 * std::sqrt(static_cast<double>(k)) + 1e-7);
-        else
+        } else {
           EXPECT_EQ(other[e], c[e]) << "kernel " << static_cast<int>(kernel) << ", " << m << "x" << n << "x" << k;
+        }
       }
     }
   }
@@ -124,8 +125,11 @@ TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
 
 TEST(DotsNt, RefusesAKernelThisCpuCannotRun) {
   float a = 1, b = 2, c = 0;
-  for (DotKernel kernel : {DotKernel::avx512, DotKernel::avx2})
-    if (!dot_kernel_available(kernel)) EXPECT_THROW(dots_nt_with(kernel, 1, 1, 1, &a, 1, &b, 1, &c, 1, 1), std::invalid_argument);
+  for (DotKernel kernel : {DotKernel::avx512, DotKernel::avx2}) {
+    if (!dot_kernel_available(kernel)) {
+      EXPECT_THROW(dots_nt_with(kernel, 1, 1, 1, &a, 1, &b, 1, &c, 1, 1), std::invalid_argument);
+    }
+  }
   dots_nt_with(DotKernel::portable, 1, 1, 1, &a, 1, &b, 1, &c, 1, 1);
   EXPECT_EQ(c, 2.0f);
 }
