@@ -312,13 +312,14 @@ void sgemm(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, flo
 
 void dots_nt_with(DotKernel kernel, std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,
                   const float* b, std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c) {
-  if (kernel == DotKernel::best) {
+  if (kernel == DotKernel::best) {  // resolved once; an explicit choice is checked on every call
     static const DotKernel fastest = dot_kernel_available(DotKernel::avx512) ? DotKernel::avx512
                                      : dot_kernel_available(DotKernel::avx2) ? DotKernel::avx2
                                                                              : DotKernel::portable;
     kernel = fastest;
+  } else if (!dot_kernel_available(kernel)) {
+    throw std::invalid_argument("dots_nt_with: this CPU cannot run the kernel asked for");
   }
-  if (!dot_kernel_available(kernel)) throw std::invalid_argument("dots_nt_with: this CPU cannot run the kernel asked for");
   switch (kernel) {
 #if LOOM_HAVE_X86_TILES
     case DotKernel::avx512: return dots_with(kAvx512Tiles, m, n, k, a, lda, b, ldb, c, rs_c, cs_c);

@@ -70,17 +70,18 @@ int main(int argc, char** argv) {
     const double mb = static_cast<double>(wsize) * 4e-6;
     std::printf("| %s | %.2f |", s.what, mb);
     auto print = [&](double us) { std::printf(" %.1f (%.1f) |", us, mb * 1e3 / us); };
-    for (auto& kn : kernels) {
-      const ops::DotKernel kernel = kn.second;
-      if (s.weights_are_b)  // linear: C [m, n] = x W^T (matmul's layout: B transposed)
-        print(time([&](const float* wp) { ops::dots_nt_with(kernel, s.m, s.n, s.k, other.data(), s.k, wp, s.k, c.data(), s.n, 1); }));
-      else  // conv: C [co, To] = W [co, ci*k] cols [ci*k, To] (conv1d's im2col layout)
-        print(time([&](const float* wp) { ops::dots_nt_with(kernel, s.m, s.n, s.k, wp, s.k, other.data(), s.k, c.data(), s.n, 1); }));
-    }
-    if (s.weights_are_b)
-      print(time([&](const float* wp) { ops::sgemm(false, true, s.m, s.n, s.k, 1.0f, other.data(), s.k, wp, s.k, 0.0f, c.data(), s.n); }));
-    else
-      print(time([&](const float* wp) { ops::sgemm(false, false, s.m, s.n, s.k, 1.0f, wp, s.k, other_t.data(), s.n, 0.0f, c.data(), s.n); }));
+    // linear: C [m, n] = x W^T (matmul's layout: B transposed); conv: C [co, To] = W [co, ci*k]
+    // cols [ci*k, To] (conv1d's im2col layout)
+    auto dots = [&](ops::DotKernel kernel, const float* wp) {
+      const float *lhs = s.weights_are_b ? other.data() : wp, *rhs = s.weights_are_b ? wp : other.data();
+      ops::dots_nt_with(kernel, s.m, s.n, s.k, lhs, s.k, rhs, s.k, c.data(), s.n, 1);
+    };
+    auto gemm = [&](const float* wp) {
+      if (s.weights_are_b) ops::sgemm(false, true, s.m, s.n, s.k, 1.0f, other.data(), s.k, wp, s.k, 0.0f, c.data(), s.n);
+      else ops::sgemm(false, false, s.m, s.n, s.k, 1.0f, wp, s.k, other_t.data(), s.n, 0.0f, c.data(), s.n);
+    };
+    for (auto& kn : kernels) print(time([&](const float* wp) { dots(kn.second, wp); }));
+    print(time(gemm));
     std::printf("\n");
   }
 }
