@@ -59,7 +59,8 @@ loom_add_test(envs_video_test SOURCES envs/video_test.cpp LIBS loom_envs opencv_
 loom_add_test(tools_replay_test SOURCES tools/replay_test.cpp LIBS loom_envs opencv_core opencv_imgproc opencv_videoio)
 loom_add_test(runtime_policy_test SOURCES runtime/policy_train_eval_test.cpp LIBS loom_runtime loom_envs)
 target_compile_definitions(models_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
-loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp LIBS loom_cloth)
+loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp envs/cloth_fast_nvector_test.cpp
+              LIBS loom_cloth SUNDIALS::nvecserial)
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
               envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
 loom_add_test(envs_cloth_render_test SOURCES envs/cloth_render_test.cpp LIBS loom_cloth)

@@ -2,6 +2,7 @@
 add_library(loom_cloth STATIC
   cloth_model.cpp
   cloth_sundials.cpp
+  fast_nvector.cpp
   line_cholesky.cpp
   precond_linsol.cpp
   cloth_metric.cpp
@@ -16,6 +17,10 @@ target_link_libraries(loom_cloth
 # the same false GCC 12 -Wmaybe-uninitialized inside avx512fintrin.h as in ops/ (Eigen's AVX-512
 # reductions inlined at -O3 -march=native; release builds only)
 target_compile_options(loom_cloth PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)
+
+# fast_nvector.cpp's element-wise operations must round like SUNDIALS' serial ones: no FMA
+# contraction (-march=native would allow it).
+set_source_files_properties(fast_nvector.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
 
 # Benchmark / stress program (not a test): see envs/cloth/README.md for the commands.
 add_executable(loom_cloth_bench cloth_bench.cpp)

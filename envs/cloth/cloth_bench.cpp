@@ -4,6 +4,7 @@
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
+//                    [--fast-vectors 0|1] [--line-max-side N]
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 #include <chrono>
@@ -34,7 +35,7 @@ int main(int argc, char** argv) {
   double dgmax = -1;
   int    reuse = -1, first = 0;
   double stick = -1, stretch = -1, shear = -1;
-  int    frame_stops = 0, krylov = -1;
+  int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1;
   int newton = -1, linearized = -1, trace = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
@@ -66,6 +67,8 @@ int main(int argc, char** argv) {
     else if (k == "--shear") shear = std::atof(v.c_str());
     else if (k == "--frame-stops") frame_stops = std::atoi(v.c_str());
     else if (k == "--krylov") krylov = std::atoi(v.c_str());
+    else if (k == "--fast-vectors") fast_vectors = std::atoi(v.c_str());
+    else if (k == "--line-max-side") line_max_side = std::atoi(v.c_str());
     else {
       std::fprintf(stderr, "unknown flag %s\n", k.c_str());
       return 2;
@@ -94,6 +97,8 @@ int main(int argc, char** argv) {
     if (shear > 0) cfg.physics.shear_k = shear;
     cfg.frame_stops = frame_stops != 0;
     if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
+    if (fast_vectors >= 0) cfg.integrator.fast_vectors = fast_vectors != 0;
+    if (line_max_side > 0) cfg.integrator.line_max_side = line_max_side;
     if (linearized >= 0) cfg.integrator.linearized = linearized != 0;
     if (nlcoef > 0) cfg.integrator.nl_coef = nlcoef;
     Batch<ClothFold> batch(cfg, 1);

@@ -69,6 +69,7 @@
 #include <limits>
 
 #include "common/error.h"
+#include "envs/cloth/fast_nvector.h"
 #include "envs/cloth/line_cholesky.h"
 #include "envs/cloth/precond_linsol.h"
 
@@ -279,6 +280,10 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
   im.y    = N_VNew_Serial(6 * n, im.ctx);
   im.atol = N_VNew_Serial(6 * n, im.ctx);
   LOOM_CHECK(im.y && im.atol, "cannot allocate SUNDIALS vectors of length {}", 6 * n);
+  if (cfg.fast_vectors) {  // before CVodeInit/ARKStepCreate: their internal vectors are clones of y
+    use_fast_vector_ops(im.y);
+    use_fast_vector_ops(im.atol);
+  }
   Map y = as_map(im.y), atol = as_map(im.atol);
   y.head(3 * n)    = model.flat_positions(model.physics().ground_offset);
   y.tail(3 * n).setZero();

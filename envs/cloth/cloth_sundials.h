@@ -39,11 +39,12 @@ struct IntegratorConfig {
   bool           krylov        = false;  // SPGMR; false: one preconditioner solve per Newton iteration (precond_linsol.h)
   int            krylov_dim    = 20;     // SPGMR Krylov subspace size
   Preconditioner precond       = Preconditioner::line_cholesky;
-  int            line_max_side = 48;     // line_cholesky: larger cloths (softgym) use sparse_ldlt
+  int            line_max_side = 128;    // line_cholesky up to this shorter side (all SoftGym sizes), else sparse_ldlt
   long           lsetup_every  = 6;      // CVODE steps between preconditioner setups (at most)
   double         dgamma_max    = 0.3;    // relative change of gamma that forces a setup
   bool           precond_bend  = false;  // bend springs in the LDLT pattern (else lumped on the diagonal)
   bool           reuse_step    = false;  // restart() starts from the last step size (else CVODE's estimate)
+  bool           fast_vectors  = true;   // loom's vectorized N_Vector operations (fast_nvector.h); false: SUNDIALS' serial ones
 };
 
 // Cumulative solver work since construction (summed over CVodeReInit calls).

@@ -5,13 +5,15 @@
 // neighbours (stretch and shear springs; bend springs are lumped). Cut the grid into lines along
 // its shorter side: a particle couples only to its own line and the two next to it, so in line
 // order P is block tridiagonal with dense m x m blocks, m = 3 x (shorter side). Its Cholesky
-// factor keeps that structure (fill only inside the blocks), and every operation is a dense
-// Eigen kernel (LLT, triangular solve, rank update) instead of Eigen's scalar simplicial LDLT
-// with indirect indexing. The off-diagonal factor is zero above a staircase (line_cholesky.cpp),
-// which the solves skip: ~m^3 flops per line. Measured per setup (envs/cloth/README.md): right for
-// the `cpu` preset (shorter side 16..31, m <= 93); at `softgym` (110x100, m = 300) 0.28 s against
-// the sparse LDLT's 0.66 s, both far too slow for that preset's speed target.
-//
+// factor keeps that structure (fill only inside the blocks), and every operation is a dense kernel
+// (Cholesky, triangular solve, rank update) instead of a scalar sparse LDLT with indirect
+// indexing. The off-diagonal factor is zero above a staircase (line_cholesky.cpp), which every
+// kernel skips: ~m^3/6 multiply-adds per line for each of the three.
+// Kernels. loom's own (line_cholesky.cpp): plain loops over contiguous rows or columns, four
+// rank-1 terms per pass, vectorized by the compiler. At the `cpu` preset's sizes (m = 48..93)
+// Eigen's blocked LLT / TRSM / GEMM spent more time packing and in short strips than computing;
+// the own kernels halve a setup (envs/cloth/README.md, "Speed, follow-up 6"). Tested against a
+// dense Cholesky in both precisions and against the sparse LDLT (tests/envs/cloth_physics_test).
 // Scalar: the factor's precision. CVODE's modified Newton applies P^-1 once per iteration and its
 // convergence test absorbs what P leaves out (friction's direction, lumped contacts), which is far
 // more than float's rounding, so the env factors in float (twice the SIMD lanes, half the bytes);
@@ -30,8 +32,7 @@ template <typename Scalar>
 class LineCholeskyT {
  public:
   // A dimx x dimy grid, particle p = row * dimx + col. Lines are rows if dimx <= dimy, else columns.
-  // col_block: columns per block of the staircase solves (a multiple of 3; 0: chosen by line size).
-  void init(int dimx, int dimy, int col_block = 0);
+  void init(int dimx, int dimy);
 
   int line_of(std::int32_t p) const { return rows_are_lines_ ? p / dimx_ : p % dimx_; }
   int index_in_line(std::int32_t p) const { return rows_are_lines_ ? p % dimx_ : p / dimx_; }
@@ -51,13 +52,13 @@ class LineCholeskyT {
   void solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) const;
 
  private:
-  int  dimx_ = 0, dimy_ = 0, w_ = 0, nl_ = 0, cb_ = 12;
+  int  dimx_ = 0, dimy_ = 0, w_ = 0, nl_ = 0;
   bool rows_are_lines_ = true;
   using Matrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic>;
+  using RowMatrix = Eigen::Matrix<Scalar, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
   using Vector = Eigen::Matrix<Scalar, Eigen::Dynamic, 1>;
-  std::vector<Matrix> d_;   // [nl] m x m: diagonal line blocks, then their Cholesky factors
-  std::vector<Matrix> b_;   // [nl] m x m: P(line l, line l-1) (b_[0] unused)
-  std::vector<Matrix> ct_;  // [nl] m x m: L_{l-1}^-1 P(l, l-1)^T, the factor's off-diagonal block transposed
+  std::vector<Matrix>    d_;   // [nl] m x m: diagonal line blocks, then their Cholesky factors
+  std::vector<RowMatrix> ct_;  // [nl] m x m: P(l, l-1)^T, then (factorize) L_{l-1}^-1 P(l, l-1)^T (ct_[0] unused)
   mutable Vector      y_;   // [3n] scratch in line order
 };
 

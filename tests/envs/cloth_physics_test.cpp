@@ -249,15 +249,14 @@ Eigen::VectorXd dense_cholesky_solve(Eigen::MatrixXd a, Eigen::VectorXd b) {
 // the double factor to 1e-12; the env's float factor to float's rounding (a preconditioner)
 template <typename Scalar>
 void check_line_cholesky_against_dense(double tol) {
-  // 13x17 and 17x13: lines of 39 unknowns, several of line_cholesky.cpp's column blocks
-  // column blocks of the staircase solves: the default, one particle, several, wider than a line
-  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{13, 17}, std::pair{17, 13}})
-  for (int col_block : {0, 3, 24, 96}) {
+  // lines of 3, 6, 15, 21, 39 and 48 unknowns: every remainder of line_cholesky.cpp's 4-row steps
+  for (const auto& [dimx, dimy] : {std::pair{5, 7}, std::pair{7, 5}, std::pair{1, 4}, std::pair{2, 5},
+                                   std::pair{13, 17}, std::pair{17, 13}, std::pair{16, 9}}) {
     const int       n = dimx * dimy;
     std::srand(11);
     Eigen::MatrixXd a = Eigen::MatrixXd::Zero(3 * n, 3 * n);
     LineCholeskyT<Scalar> lc;
-    lc.init(dimx, dimy, col_block);
+    lc.init(dimx, dimy);
     lc.set_zero();
     auto pair_block = [&](int p, int q) {
       const Eigen::Matrix3d b = 0.3 * Eigen::Matrix3d::Random();
@@ -285,7 +284,7 @@ void check_line_cholesky_against_dense(double tol) {
     lc.solve(b, x);
     const Eigen::VectorXd xd  = dense_cholesky_solve(a, b);
     const double          err = norm2(x - xd) / norm2(xd);
-    std::printf("%s %dx%d, column block %d: |x - x_dense| / |x_dense| = %.2e\n", sizeof(Scalar) == 4 ? "float" : "double", dimx, dimy, col_block, err);
+    std::printf("%s %dx%d: |x - x_dense| / |x_dense| = %.2e\n", sizeof(Scalar) == 4 ? "float" : "double", dimx, dimy, err);
     EXPECT_LT(err, tol);
   }
 }
