@@ -2,6 +2,7 @@
 
 #include <nvector/nvector_serial.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "common/error.h"
@@ -38,53 +39,29 @@ void linear_sum(sunrealtype a, N_Vector x, sunrealtype b, N_Vector y, N_Vector z
   }
 }
 
-void constant(sunrealtype c, N_Vector z) {
-  const sunindextype n  = length(z);
+// z_i = f(x_i) and z_i = f(x_i, y_i): one loop each, inlined into every operation below.
+template <typename F>
+void map_elements(N_Vector x, N_Vector z, F f) {
+  const sunindextype n  = length(x);
+  const double*      xd = data(x);
   double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = c;
+  for (sunindextype i = 0; i < n; ++i) zd[i] = f(xd[i]);
 }
-
-void prod(N_Vector x, N_Vector y, N_Vector z) {
+template <typename F>
+void map_elements(N_Vector x, N_Vector y, N_Vector z, F f) {
   const sunindextype n  = length(x);
   const double *     xd = data(x), *yd = data(y);
   double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = xd[i] * yd[i];
+  for (sunindextype i = 0; i < n; ++i) zd[i] = f(xd[i], yd[i]);
 }
 
-void div(N_Vector x, N_Vector y, N_Vector z) {
-  const sunindextype n  = length(x);
-  const double *     xd = data(x), *yd = data(y);
-  double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = xd[i] / yd[i];
-}
-
-void scale(sunrealtype c, N_Vector x, N_Vector z) {
-  const sunindextype n  = length(x);
-  const double*      xd = data(x);
-  double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = c * xd[i];
-}
-
-void abs_value(N_Vector x, N_Vector z) {
-  const sunindextype n  = length(x);
-  const double*      xd = data(x);
-  double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = std::fabs(xd[i]);
-}
-
-void inverse(N_Vector x, N_Vector z) {
-  const sunindextype n  = length(x);
-  const double*      xd = data(x);
-  double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = 1.0 / xd[i];
-}
-
-void add_const(N_Vector x, sunrealtype b, N_Vector z) {
-  const sunindextype n  = length(x);
-  const double*      xd = data(x);
-  double*            zd = data(z);
-  for (sunindextype i = 0; i < n; ++i) zd[i] = xd[i] + b;
-}
+void constant(sunrealtype c, N_Vector z) { std::fill(data(z), data(z) + length(z), c); }
+void prod(N_Vector x, N_Vector y, N_Vector z) { map_elements(x, y, z, [](double a, double b) { return a * b; }); }
+void div(N_Vector x, N_Vector y, N_Vector z) { map_elements(x, y, z, [](double a, double b) { return a / b; }); }
+void scale(sunrealtype c, N_Vector x, N_Vector z) { map_elements(x, z, [c](double a) { return c * a; }); }
+void abs_value(N_Vector x, N_Vector z) { map_elements(x, z, [](double a) { return std::fabs(a); }); }
+void inverse(N_Vector x, N_Vector z) { map_elements(x, z, [](double a) { return 1.0 / a; }); }
+void add_const(N_Vector x, sunrealtype b, N_Vector z) { map_elements(x, z, [b](double a) { return a + b; }); }
 
 // sum (x_i w_i)^2 in 16 independent lanes (four AVX2 registers), lanes summed in order, then the
 // tail: the order depends on n only.

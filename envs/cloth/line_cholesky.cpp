@@ -14,7 +14,7 @@ namespace {
 // of P(l, l-1)^T couples unknown k of line l-1 only to the same and the two adjacent particles of
 // line l, so it is zero from column 3 (k/3 + 2) on, and L^-1 (lower triangular) keeps that: row k
 // of X is nonzero only in columns [0, row_end(k)). Every kernel below stops rows there, which
-// costs ~m^3/6 multiply-adds per triangular solve and per rank update instead of m^3/2 and m^3/2.
+// costs ~m^3/6 multiply-adds per triangular solve and per rank update instead of m^3/2 each.
 int row_end(int k, int m) { return std::min(m, 3 * (k / 3 + 2)); }
 
 // Four rows at a time, so each load and store of the updated row feeds four multiply-adds.
