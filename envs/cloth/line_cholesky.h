@@ -20,7 +20,6 @@
 // the double version stays for tests and comparisons.
 #pragma once
 
-#include <Eigen/Cholesky>
 #include <Eigen/Core>
 
 #include <cstdint>
