@@ -4,7 +4,7 @@
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
-//                    [--fast-vectors 0|1] [--line-max-side N]
+//                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 #include <chrono>
@@ -35,7 +35,7 @@ int main(int argc, char** argv) {
   double dgmax = -1;
   int    reuse = -1, first = 0;
   double stick = -1, stretch = -1, shear = -1;
-  int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1;
+  int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
   int newton = -1, linearized = -1, trace = 0;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
@@ -69,6 +69,7 @@ int main(int argc, char** argv) {
     else if (k == "--krylov") krylov = std::atoi(v.c_str());
     else if (k == "--fast-vectors") fast_vectors = std::atoi(v.c_str());
     else if (k == "--line-max-side") line_max_side = std::atoi(v.c_str());
+    else if (k == "--images") images = std::atoi(v.c_str());
     else {
       std::fprintf(stderr, "unknown flag %s\n", k.c_str());
       return 2;
@@ -99,6 +100,7 @@ int main(int argc, char** argv) {
     if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
     if (fast_vectors >= 0) cfg.integrator.fast_vectors = fast_vectors != 0;
     if (line_max_side > 0) cfg.integrator.line_max_side = line_max_side;
+    if (images > 0) cfg.image_size = images;
     if (linearized >= 0) cfg.integrator.linearized = linearized != 0;
     if (nlcoef > 0) cfg.integrator.nl_coef = nlcoef;
     Batch<ClothFold> batch(cfg, 1);
@@ -181,8 +183,8 @@ int main(int argc, char** argv) {
       std::fflush(stdout);
     }
     const IntegratorStats& st = sum;
-    std::printf("resolution %s  policy %s  episodes %d x %d steps  mean particles %.0f\n", resolution.c_str(),
-                policy.c_str(), episodes, steps, static_cast<double>(particles) / episodes);
+    std::printf("resolution %s  policy %s  episodes %d x %d steps  mean particles %.0f  images %d px\n", resolution.c_str(),
+                policy.c_str(), episodes, steps, static_cast<double>(particles) / episodes, images);
     std::printf("env steps/s (one core): %.2f per CPU-second, %.2f per wall-second (reset %.3f s/episode)\n",
                 total_steps / step_cpu, total_steps / step_seconds, reset_seconds / episodes);
     std::printf("non-finite output values %ld\n", non_finite_outputs);
