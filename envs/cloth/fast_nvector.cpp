@@ -16,7 +16,7 @@ double*      data(N_Vector v) { return NV_DATA_S(v); }
 
 // z = a x + b y with the serial version's roundings: a == b gives a (x + y), a == -b gives
 // a (x - y); every other case of N_VLinearSum_Serial (axpy, sums, differences, a or b = +-1)
-// rounds exactly like a x + b y, because multiplying by +-1 is exact.
+// rounds exactly like a x + b y, because multiplying by +-1 is exact, so needs no branch of its own.
 void linear_sum(sunrealtype a, N_Vector x, sunrealtype b, N_Vector y, N_Vector z) {
   const sunindextype n  = length(x);
   const double*      xd = data(x);
@@ -26,14 +26,6 @@ void linear_sum(sunrealtype a, N_Vector x, sunrealtype b, N_Vector y, N_Vector z
     for (sunindextype i = 0; i < n; ++i) zd[i] = a * (xd[i] + yd[i]);
   } else if (a == -b) {
     for (sunindextype i = 0; i < n; ++i) zd[i] = a * (xd[i] - yd[i]);
-  } else if (a == 1.0) {
-    for (sunindextype i = 0; i < n; ++i) zd[i] = xd[i] + b * yd[i];
-  } else if (b == 1.0) {
-    for (sunindextype i = 0; i < n; ++i) zd[i] = a * xd[i] + yd[i];
-  } else if (a == -1.0) {
-    for (sunindextype i = 0; i < n; ++i) zd[i] = b * yd[i] - xd[i];
-  } else if (b == -1.0) {
-    for (sunindextype i = 0; i < n; ++i) zd[i] = a * xd[i] - yd[i];
   } else {
     for (sunindextype i = 0; i < n; ++i) zd[i] = a * xd[i] + b * yd[i];
   }

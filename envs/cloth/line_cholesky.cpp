@@ -228,7 +228,7 @@ void LineCholeskyT<Scalar>::solve(const Eigen::VectorXd& b, Eigen::VectorXd& x) 
     backward_solve(d_[static_cast<std::size_t>(l)].data(), yl, m);
   }
   x.resize(3 * n);
-  for (std::int32_t p = 0; p < n; ++p) x.segment<3>(3 * (p)) = y_.template segment<3>(3 * (line_of(p) * w_ + index_in_line(p))).template cast<double>();
+  for (std::int32_t p = 0; p < n; ++p) x.segment<3>(3 * p) = y_.template segment<3>(3 * (line_of(p) * w_ + index_in_line(p))).template cast<double>();
 }
 
 template class LineCholeskyT<float>;
