@@ -197,6 +197,24 @@ int main(int argc, char** argv) {
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
     std::printf("mean final normalized performance %.4f\n", final_perf / episodes);
+    if (images > 0) {  // the renderer alone, on the last state: loom's and the reference's
+      std::vector<std::uint8_t> rgb(static_cast<std::size_t>(images) * images * 3);
+      const Eigen::VectorXd     x = env.positions();
+      const std::span<const double> xs(x.data(), static_cast<std::size_t>(x.size()));
+      auto time_ms = [&](int reps, auto&& fn) {
+        const auto t0 = std::chrono::steady_clock::now();
+        for (int i = 0; i < reps; ++i) fn();
+        return 1e3 * std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / reps;
+      };
+      env.render(images, rgb);  // caches built
+      const double fast = time_ms(200, [&] { env.render(images, rgb); });
+      const double ref  = time_ms(10, [&] {
+        loom::envs::cloth::render_reference(cfg.render, env.dimx(), env.dimy(), xs, env.pickers(),
+                                            cfg.physics.picker_radius, images, rgb);
+      });
+      std::printf("render %d px (last state, %dx supersampled): %.3f ms per image; the plain reference renderer (ground plane recomputed per call) %.3f ms (%.1fx)\n",
+                  images, cfg.render.supersample, fast, ref, ref / fast);
+    }
   } catch (const loom::Error& e) {
     std::fprintf(stderr, "error: %s\n", e.what());
     return 1;

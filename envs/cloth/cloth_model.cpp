@@ -53,6 +53,8 @@ ClothModel::ClothModel(int dimx, int dimy, double spacing, const ClothPhysics& p
   is_kin_.assign(static_cast<std::size_t>(num_particles()), 0);
   anchor_.assign(static_cast<std::size_t>(num_particles()), Eigen::Vector2d::Zero());
   anchored_.assign(static_cast<std::size_t>(num_particles()), 0);
+  grid_rc_.resize(static_cast<std::size_t>(num_particles()));
+  for (int p = 0; p < num_particles(); ++p) grid_rc_[static_cast<std::size_t>(p)] = {p / dimx_, p % dimx_};
 
   // SoftGym's CreateSpringGrid connectivity; rest length = initial distance on the flat grid.
   auto add = [&](int r0, int c0, int r1, int c1, SpringKind kind) {
@@ -119,7 +121,8 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
   for (std::size_t k = 0; k < table; ++k) cell_start_[k + 1] += cell_start_[k];
   {
     std::vector<std::int32_t>& fill = cell_items_;
-    std::vector<std::int32_t>  cursor(cell_start_.begin(), cell_start_.end() - 1);
+    std::vector<std::int32_t>& cursor = cell_cursor_;
+    cursor.assign(cell_start_.begin(), cell_start_.end() - 1);
     for (int p = 0; p < n; ++p) fill[static_cast<std::size_t>(cursor[static_cast<std::size_t>(cell_of_[static_cast<std::size_t>(p)])]++)] = p;
   }
 
@@ -141,10 +144,10 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
           bucket_seen_[k] = p;
           for (std::int32_t s = cell_start_[k]; s < cell_start_[k + 1]; ++s) {
             const std::int32_t q = cell_items_[static_cast<std::size_t>(s)];
-            if (q <= p) continue;
-            const int dr = q / dimx_ - rp, dc = q % dimx_ - cp;
-            if (static_cast<double>(dr * dr + dc * dc) < lim2) continue;  // rest-pose neighbours
-            if ((at(x, q) - xp).squaredNorm() < reach2) self_pairs_.push_back({p, q});
+            if (q <= p || (at(x, q) - xp).squaredNorm() >= reach2) continue;
+            const auto [rq, cq] = grid_rc_[static_cast<std::size_t>(q)];
+            const int  dr = rq - rp, dc = cq - cp;
+            if (static_cast<double>(dr * dr + dc * dc) >= lim2) self_pairs_.push_back({p, q});  // not rest-pose neighbours
           }
         }
   }

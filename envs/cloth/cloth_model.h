@@ -155,7 +155,8 @@ class ClothModel {
   std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor
   std::vector<std::uint8_t>    anchored_;  // [n]
   // spatial hash scratch (no allocation per frame once sized)
-  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_, bucket_seen_;
+  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_, bucket_seen_, cell_cursor_;
+  std::vector<std::array<std::int32_t, 2>> grid_rc_;  // [n] row, column of each particle
 };
 
 }  // namespace loom::envs::cloth

@@ -46,18 +46,32 @@ class ClothRenderer {
 
   // Renders a dimx x dimy particle grid (x [3 * dimx * dimy], particle p = row * dimx + col) and
   // the picker spheres (radius m; none if pickers is empty) into rgb [size, size, 3].
+  // Allocates only when the size or grid changes.
   void render(int dimx, int dimy, std::span<const double> x, std::span<const Eigen::Vector3d> pickers,
               double picker_radius, int size, std::span<std::uint8_t> rgb);
 
  private:
-  void ensure_floor(int full);
+  struct Rect { int x0, x1, y0, y1; };  // inclusive sample bounds
 
-  ClothRenderConfig              cfg_;
-  int                            floor_size_ = 0;
-  std::vector<float>             floor_rgb_;  // [full, full, 3] ground plane, cached per size
-  std::vector<float>             depth_;      // [full, full]
-  std::vector<float>             color_;      // [full, full, 3]
-  std::vector<Eigen::Vector3d>   proj_;       // [n] pixel x, y, depth
+  void ensure_floor(int size);
+  void box_filter(std::span<const float> samples, int full, int ox0, int ox1, int oy0, int oy1, int size,
+                  std::span<std::uint8_t> rgb);
+
+  ClothRenderConfig            cfg_;
+  int                          floor_size_ = 0;  // output size the caches below are for
+  std::vector<float>           floor_rgb_;       // [full, full, 3] ground-plane samples (full = size * supersample)
+  std::vector<std::uint8_t>    floor_out_;       // [size, size, 3] the ground plane filtered
+  std::vector<float>           inv_depth_;       // [full, full] 1 / depth; 0 = the floor
+  std::vector<float>           color_;           // [full, full, 3]
+  std::vector<float>           row_acc_;         // [3 * size] one output row's sums
+  std::vector<Eigen::Vector3d> proj_;            // [n] pixel x, y, depth
+  std::vector<Rect>            picker_rect_;     // [pickers] screen boxes
 };
+
+// The plain renderer the fast one is tested against: every triangle's bounding box tested sample by
+// sample with barycentric weights, the whole image filtered. Same scene, camera and shading.
+void render_reference(const ClothRenderConfig& cfg, int dimx, int dimy, std::span<const double> x,
+                      std::span<const Eigen::Vector3d> pickers, double picker_radius, int size,
+                      std::span<std::uint8_t> rgb);
 
 }  // namespace loom::envs::cloth

@@ -4,7 +4,10 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <numbers>
+#include <random>
+#include <string>
 #include <vector>
 
 #include "common/hash.h"
@@ -118,6 +121,56 @@ TEST(ClothRender, FoldedHalfShowsTheBackSide) {
   EXPECT_EQ(back_flat, 0);
   EXPECT_GT(back_folded, front_flat / 3);  // the folded half covers about half the footprint
   EXPECT_LT(front_folded + back_folded, front_flat * 3 / 4);  // the footprint halved
+}
+
+// The fast renderer (row spans, 1/z depth, only the cloth's screen rectangle filtered) against the
+// reference (per-sample barycentric tests over each bounding box, the whole image filtered) on
+// flat, folded, crumpled and partly off-screen cloths, with and without pickers: the images may
+// differ only where a sample lies within rounding of a triangle edge or a depth tie.
+TEST(ClothRender, FastMatchesReference) {
+  struct Scene { const char* name; int dimx, dimy, size, ss; double scale, angle, crumple; bool pickers; };
+  const Scene scenes[] = {
+      {"flat 32px", 20, 17, 32, 4, 1.0, 0.3, 0.0, true},      {"flat 128px", 31, 25, 128, 4, 1.0, -0.6, 0.0, true},
+      {"folded 64px", 24, 18, 64, 2, 1.0, 0.0, 0.0, false},   {"crumpled 128px", 29, 26, 128, 4, 1.0, 0.2, 0.03, true},
+      {"crumpled 1 spp", 25, 19, 96, 1, 1.0, 0.7, 0.05, true}, {"beyond the screen", 30, 30, 64, 4, 12.0, 0.4, 0.0, true},
+  };
+  for (const Scene& sc : scenes) {
+    auto x = flat_grid(sc.dimx, sc.dimy, sc.angle);
+    std::mt19937 rng(7);
+    std::normal_distribution<double> noise(0.0, sc.crumple);
+    for (std::size_t i = 0; i < x.size(); ++i) x[i] = sc.scale * x[i] + (sc.crumple > 0 ? noise(rng) : 0.0);
+    if (std::string(sc.name).starts_with("folded"))
+      for (int row = 0; row < sc.dimy; ++row)
+        for (int c = 0; c < sc.dimx / 2; ++c) {
+          const auto u = static_cast<std::size_t>(3 * (row * sc.dimx + c));
+          x[u]         = -x[u];
+          x[u + 1]     = kHeight + 0.02;
+        }
+    std::vector<Eigen::Vector3d> pk;
+    if (sc.pickers) pk = {{-0.1, 0.08, 0.1}, {0.15, 0.2, -0.12}};
+    ClothRenderConfig cfg;
+    cfg.supersample = sc.ss;
+    ClothRenderer             fast(cfg);
+    std::vector<std::uint8_t> got(static_cast<std::size_t>(sc.size) * sc.size * 3), want(got.size());
+    fast.render(sc.dimx, sc.dimy, x, pk, 0.05, sc.size, got);
+    fast.render(sc.dimx, sc.dimy, x, pk, 0.05, sc.size, got);  // the caches reused
+    render_reference(cfg, sc.dimx, sc.dimy, x, pk, 0.05, sc.size, want);
+    long   differ = 0, cloth = 0;
+    double sum_abs = 0;
+    for (std::size_t p = 0; p < got.size(); p += 3) {
+      int worst = 0;
+      for (int k = 0; k < 3; ++k) worst = std::max(worst, std::abs(int(got[p + k]) - int(want[p + k])));
+      sum_abs += worst;
+      differ += worst > 2;
+      cloth += is_front(&want[p]) || is_back(&want[p]);
+    }
+    const long pixels = sc.size * sc.size;
+    std::printf("%-18s cloth pixels %5ld, pixels differing by > 2 levels %ld of %ld, mean |diff| %.4f\n", sc.name,
+                cloth, differ, pixels, sum_abs / pixels);
+    EXPECT_GT(cloth, pixels / 50) << sc.name;
+    EXPECT_LE(differ, pixels / 1000 + 2) << sc.name;
+    EXPECT_LT(sum_abs / pixels, 0.02) << sc.name;
+  }
 }
 
 TEST(ClothRender, EnvImageFieldIsTheRendering) {
