@@ -1,6 +1,7 @@
 #include "envs/cloth/cloth_model.h"
 
 #include <algorithm>
+#include <limits>
 #include <cmath>
 
 #include "common/error.h"
@@ -72,6 +73,10 @@ ClothModel::ClothModel(int dimx, int dimy, double spacing, const ClothPhysics& p
       add(r, c, r, c - 2, SpringKind::bend);     // bend: two steps along the row and the column
       add(r, c, r - 2, c, SpringKind::bend);
     }
+  // rhs() and the preconditioner keep each particle's spring sum in registers: springs grouped by i, j < i
+  for (std::size_t k = 0; k < springs_.size(); ++k)
+    LOOM_CHECK(springs_[k].j < springs_[k].i && (k == 0 || springs_[k - 1].i <= springs_[k].i),
+               "cloth springs must be grouped by i with j < i (spring {})", k);
 }
 
 Eigen::VectorXd ClothModel::flat_positions(double y) const {
@@ -95,62 +100,84 @@ void ClothModel::set_kinematic(std::span<const std::int32_t> ids, std::span<cons
   for (std::int32_t p : kinematic_) is_kin_[static_cast<std::size_t>(p)] = 1;
 }
 
+// A dense grid of cells at least `reach` wide over the cloth's bounding box (coarsened if the box
+// would need more than max(4096, 16 n) cells, e.g. after a runaway particle), particles counting-
+// sorted into cells, then every cell against itself and its 13 forward neighbours, so each pair of
+// adjacent cells and each particle pair is examined once. Rest-pose neighbours (FleX's filter) are
+// compared on grid coordinates. The pairs' order depends on the positions only (deterministic).
 void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double margin) {
-  const int    n    = num_particles();
-  const double cell = self_distance_ + margin, reach2 = cell * cell;
-  std::size_t  table = 1;
-  while (table < 2 * static_cast<std::size_t>(n)) table <<= 1;
-  const std::uint64_t mask = table - 1;
-  auto key = [&](std::int64_t ix, std::int64_t iy, std::int64_t iz) {
-    const auto h = static_cast<std::uint64_t>(ix) * 73856093ull ^ static_cast<std::uint64_t>(iy) * 19349663ull ^
-                   static_cast<std::uint64_t>(iz) * 83492791ull;
-    return static_cast<std::int32_t>(h & mask);
+  const int    n      = num_particles();
+  const double reach  = self_distance_ + margin, reach2 = reach * reach;
+  self_pairs_.clear();
+  Vec3 lo = Vec3::Constant(std::numeric_limits<double>::infinity()), hi = -lo;
+  for (int p = 0; p < n; ++p) {
+    const Vec3 xp = at(x, p);
+    if (!xp.allFinite()) continue;
+    lo = lo.cwiseMin(xp), hi = hi.cwiseMax(xp);
+  }
+  if (!(lo.x() <= hi.x())) return;  // no finite particle
+  double             cell      = reach;
+  const double       max_cells = std::max(4096.0, 16.0 * n);
+  std::array<int, 3> dim{};
+  for (;;) {
+    double cells = 1.0;
+    for (int k = 0; k < 3; ++k) cells *= std::floor((hi[k] - lo[k]) / cell) + 1.0;
+    if (cells <= max_cells) break;
+    cell *= 1.01 * std::cbrt(cells / max_cells);
+  }
+  for (int k = 0; k < 3; ++k) dim[static_cast<std::size_t>(k)] = static_cast<int>(std::floor((hi[k] - lo[k]) / cell)) + 1;
+  const int  ny = dim[1], nz = dim[2];
+  const auto cells = static_cast<std::size_t>(dim[0]) * ny * nz;
+  auto coord = [&](double v, int k) {  // non-finite: cell 0 (such a particle is compared with nothing near)
+    const double c = (v - lo[k]) / cell;
+    return std::isfinite(c) ? std::clamp(static_cast<int>(c), 0, dim[static_cast<std::size_t>(k)] - 1) : 0;
   };
-  auto cell_coord = [&](double v) { return static_cast<std::int64_t>(std::floor(v / cell)); };
 
-  // counting sort of particles into hash buckets
-  cell_start_.assign(table + 1, 0);
+  // counting sort of particles into cells (ascending particle id within a cell)
+  cell_start_.assign(cells + 1, 0);
   cell_of_.resize(static_cast<std::size_t>(n));
   cell_items_.resize(static_cast<std::size_t>(n));
   for (int p = 0; p < n; ++p) {
     const Vec3 xp = at(x, p);
-    const auto k  = key(cell_coord(xp.x()), cell_coord(xp.y()), cell_coord(xp.z()));
-    cell_of_[static_cast<std::size_t>(p)] = k;
-    ++cell_start_[static_cast<std::size_t>(k) + 1];
+    const int  c  = (coord(xp.x(), 0) * ny + coord(xp.y(), 1)) * nz + coord(xp.z(), 2);
+    cell_of_[static_cast<std::size_t>(p)] = c;
+    ++cell_start_[static_cast<std::size_t>(c) + 1];
   }
-  for (std::size_t k = 0; k < table; ++k) cell_start_[k + 1] += cell_start_[k];
-  {
-    std::vector<std::int32_t>& fill = cell_items_;
-    std::vector<std::int32_t>& cursor = cell_cursor_;
-    cursor.assign(cell_start_.begin(), cell_start_.end() - 1);
-    for (int p = 0; p < n; ++p) fill[static_cast<std::size_t>(cursor[static_cast<std::size_t>(cell_of_[static_cast<std::size_t>(p)])]++)] = p;
-  }
+  for (std::size_t c = 0; c < cells; ++c) cell_start_[c + 1] += cell_start_[c];
+  cell_cursor_.assign(cell_start_.begin(), cell_start_.end() - 1);
+  for (int p = 0; p < n; ++p)
+    cell_items_[static_cast<std::size_t>(cell_cursor_[static_cast<std::size_t>(cell_of_[static_cast<std::size_t>(p)])]++)] = p;
 
-  // Every particle visits the 27 cells around its own; a bucket that two of those cells hash to
-  // is visited once (stamped with the visiting particle). Rest-pose neighbours (FleX's filter)
-  // are compared on grid coordinates.
-  self_pairs_.clear();
-  bucket_seen_.assign(table, -1);
   const double lim = 1.5 * self_distance_ / spacing_, lim2 = lim * lim;
-  for (int p = 0; p < n; ++p) {
-    const Vec3         xp = at(x, p);
-    const std::int64_t ix = cell_coord(xp.x()), iy = cell_coord(xp.y()), iz = cell_coord(xp.z());
-    const int          rp = p / dimx_, cp = p % dimx_;
-    for (int a = -1; a <= 1; ++a)
-      for (int b = -1; b <= 1; ++b)
-        for (int c = -1; c <= 1; ++c) {
-          const auto k = static_cast<std::size_t>(key(ix + a, iy + b, iz + c));
-          if (bucket_seen_[k] == p) continue;
-          bucket_seen_[k] = p;
-          for (std::int32_t s = cell_start_[k]; s < cell_start_[k + 1]; ++s) {
-            const std::int32_t q = cell_items_[static_cast<std::size_t>(s)];
-            if (q <= p || (at(x, q) - xp).squaredNorm() >= reach2) continue;
-            const auto [rq, cq] = grid_rc_[static_cast<std::size_t>(q)];
-            const int  dr = rq - rp, dc = cq - cp;
-            if (static_cast<double>(dr * dr + dc * dc) >= lim2) self_pairs_.push_back({p, q});  // not rest-pose neighbours
-          }
-        }
-  }
+  auto test = [&](std::int32_t p, std::int32_t q) {
+    if ((at(x, q) - at(x, p)).squaredNorm() >= reach2) return;
+    const auto [rp, cp] = grid_rc_[static_cast<std::size_t>(p)];
+    const auto [rq, cq] = grid_rc_[static_cast<std::size_t>(q)];
+    const int  dr = rq - rp, dc = cq - cp;
+    if (static_cast<double>(dr * dr + dc * dc) < lim2) return;  // rest-pose neighbours
+    self_pairs_.push_back({std::min(p, q), std::max(p, q)});
+  };
+  for (int ix = 0; ix < dim[0]; ++ix)
+    for (int iy = 0; iy < ny; ++iy)
+      for (int iz = 0; iz < nz; ++iz) {
+        const auto          c  = static_cast<std::size_t>((ix * ny + iy) * nz + iz);
+        const std::int32_t  b0 = cell_start_[c], b1 = cell_start_[c + 1];
+        if (b0 == b1) continue;
+        for (std::int32_t s = b0; s < b1; ++s)
+          for (std::int32_t u = s + 1; u < b1; ++u) test(cell_items_[static_cast<std::size_t>(s)], cell_items_[static_cast<std::size_t>(u)]);
+        // the 13 neighbours after this cell in (x, y, z) order
+        for (int a = 0; a <= 1; ++a)
+          for (int b = (a == 0 ? 0 : -1); b <= 1; ++b)
+            for (int d = (a == 0 && b == 0 ? 1 : -1); d <= 1; ++d) {
+              const int jx = ix + a, jy = iy + b, jz = iz + d;
+              if (jx >= dim[0] || jy < 0 || jy >= ny || jz < 0 || jz >= nz) continue;
+              const auto         c2 = static_cast<std::size_t>((jx * ny + jy) * nz + jz);
+              const std::int32_t e0 = cell_start_[c2], e1 = cell_start_[c2 + 1];
+              for (std::int32_t s = b0; s < b1; ++s)
+                for (std::int32_t u = e0; u < e1; ++u)
+                  test(cell_items_[static_cast<std::size_t>(s)], cell_items_[static_cast<std::size_t>(u)]);
+            }
+      }
 }
 
 void ClothModel::clear_friction_anchors() { std::fill(anchored_.begin(), anchored_.end(), 0); }
@@ -213,16 +240,26 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
   a  = -ph.air_drag * v;
   for (std::int64_t p = 0; p < n; ++p) a[3 * p + 1] -= ph.gravity;
 
+  // Springs come grouped by i with j < i (constructor): particle i's sum stays in registers while
+  // its group runs, in the same order of additions as one update per spring.
+  std::int32_t group = -1;
+  Vec3         acc   = Vec3::Zero();
   for (const Spring& s : springs_) {
+    if (s.i != group) {
+      if (group >= 0) a.segment<3>(3 * group) = acc;
+      group = s.i;
+      acc   = a.segment<3>(3 * group);
+    }
     const Vec3   d = at(x, s.i) - at(x, s.j);
     const double l = d.norm();
     if (l < 1e-12) continue;
     const Vec3   nrm = d / l;
     const double vn  = (at(v, s.i) - at(v, s.j)).dot(nrm);
     const double f   = -s.k * inv_m * ((l - s.rest) + ph.spring_damping * vn);
-    a.segment<3>(3 * s.i) += f * nrm;
+    acc += f * nrm;
     a.segment<3>(3 * s.j) -= f * nrm;
   }
+  if (group >= 0) a.segment<3>(3 * group) = acc;
 
   for (std::int64_t p = 0; p < n; ++p) {  // ground
     const double pen = ph.ground_offset - x[3 * p + 1];

@@ -133,6 +133,7 @@ class ClothModel {
     update_friction_anchors(x);
   }
   std::size_t num_self_pairs() const { return self_pairs_.size(); }
+  const std::vector<std::array<std::int32_t, 2>>& self_pairs() const { return self_pairs_; }  // (p, q), p < q
 
   // ydot = f(t, y): xdot = v; vdot = F / m (kinematic particles: xdot = vel, vdot = 0). y, ydot are [6n].
   void rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<Eigen::VectorXd> ydot) const;
@@ -154,8 +155,8 @@ class ClothModel {
   std::vector<std::array<std::int32_t, 2>> self_pairs_;
   std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor
   std::vector<std::uint8_t>    anchored_;  // [n]
-  // spatial hash scratch (no allocation per frame once sized)
-  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_, bucket_seen_, cell_cursor_;
+  // cell grid scratch (no allocation per frame once sized)
+  std::vector<std::int32_t> cell_start_, cell_items_, cell_of_, cell_cursor_;
   std::vector<std::array<std::int32_t, 2>> grid_rc_;  // [n] row, column of each particle
 };
 

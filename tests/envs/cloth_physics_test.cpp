@@ -7,6 +7,8 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <limits>
+#include <random>
 #include <string>
 #include <utility>
 #include <vector>
@@ -156,6 +158,50 @@ TEST(ClothPhysics, FoldStaysFolded) {
 // The contact law is C1 in the penetration and continuous in the velocity: no force jump when a
 // particle touches while approaching (the Kelvin-Voigt law jumped by c |v|), and the analytic
 // derivatives agree with finite differences on both sides of the smoothing depth.
+// The self-collision candidates are exactly the brute-force set: every pair closer than the
+// contact distance plus the margin that is not a rest-pose neighbour, each once, on flat, crumpled,
+// folded and degenerate cloths (a particle thrown 1e6 m away, one NaN, all in one point).
+TEST(ClothModel, SelfPairsAreTheBruteForceSet) {
+  const ClothPhysics ph;
+  for (int scene = 0; scene < 6; ++scene) {
+    const int       dimx = 17 + scene, dimy = 13 + 2 * scene;
+    const double    spacing = scene % 2 ? 0.00625 : 0.0125;
+    ClothModel      m(dimx, dimy, spacing, ph);
+    const int       n = m.num_particles();
+    Eigen::VectorXd x = m.flat_positions(0.005);
+    std::mt19937    rng(11 + scene);
+    std::normal_distribution<double> noise(0.0, scene == 0 ? 0.0 : 0.5 * spacing * scene);
+    for (int i = 0; i < x.size(); ++i) x[i] += noise(rng);
+    if (scene == 2)  // fold the left half over the right, one contact distance above it
+      for (int r = 0; r < dimy; ++r)
+        for (int c = 0; c < dimx / 2; ++c) {
+          const int p = r * dimx + c;
+          x[3 * p]     = -x[3 * p];
+          x[3 * p + 1] += 0.8 * spacing;
+        }
+    if (scene == 3) x[3 * 5] = 1e6;
+    if (scene == 4) x[3 * 7 + 1] = std::numeric_limits<double>::quiet_NaN();
+    if (scene == 5) x.setConstant(0.01);
+    const double margin = 0.5 * std::max(ph.self_distance, 0.8 * spacing);
+    m.build_self_pairs(x, margin);
+    std::vector<std::array<std::int32_t, 2>> got = m.self_pairs(), want;
+    const double reach = std::max(ph.self_distance, 0.8 * spacing) + margin;
+    const double lim   = 1.5 * std::max(ph.self_distance, 0.8 * spacing) / spacing;
+    for (int p = 0; p < n; ++p)
+      for (int q = p + 1; q < n; ++q) {
+        const int dr = q / dimx - p / dimx, dc = q % dimx - p % dimx;
+        if (dr * dr + dc * dc < lim * lim) continue;
+        if ((x.segment<3>(3 * q) - x.segment<3>(3 * p)).squaredNorm() < reach * reach) want.push_back({p, q});
+      }
+    std::sort(got.begin(), got.end());
+    std::printf("scene %d (%dx%d): %zu pairs, brute force %zu\n", scene, dimx, dimy, got.size(), want.size());
+    EXPECT_EQ(got, want) << "scene " << scene;
+    if (scene == 2 || scene == 5) {
+      EXPECT_GT(want.size(), static_cast<std::size_t>(n)) << "scene " << scene;
+    }
+  }
+}
+
 TEST(ClothPhysics, ContactForceIsSmooth) {
   const ClothPhysics ph;
   const double       dl = ph.contact_smooth;
