@@ -102,9 +102,10 @@ void ClothModel::set_kinematic(std::span<const std::int32_t> ids, std::span<cons
 
 // A dense grid of cells at least `reach` wide over the cloth's bounding box (coarsened if the box
 // would need more than max(4096, 16 n) cells, e.g. after a runaway particle), particles counting-
-// sorted into cells, then every cell against itself and its 13 forward neighbours, so each pair of
-// adjacent cells and each particle pair is examined once. Rest-pose neighbours (FleX's filter) are
-// compared on grid coordinates. The pairs' order depends on the positions only (deterministic).
+// sorted into cells; each particle p then looks at the later particles q > p in the 27 cells around
+// its own. Pairs come out ordered by p, then by cell, then by q (the order of the spatial hash this
+// grid replaced, whenever the hash had no collisions). Rest-pose neighbours (FleX's filter) are
+// compared on grid coordinates.
 void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double margin) {
   const int    n      = num_particles();
   const double reach  = self_distance_ + margin, reach2 = reach * reach;
@@ -116,21 +117,29 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
     lo = lo.cwiseMin(xp), hi = hi.cwiseMax(xp);
   }
   if (!(lo.x() <= hi.x())) return;  // no finite particle
+  // Cells are aligned at multiples of their width (as the spatial hash this grid replaced), so the
+  // pairs' order does not depend on where the bounding box starts.
   double             cell      = reach;
   const double       max_cells = std::max(4096.0, 16.0 * n);
-  std::array<int, 3> dim{};
+  std::array<double, 3> base{};
+  std::array<int, 3>    dim{};
   for (;;) {
     double cells = 1.0;
-    for (int k = 0; k < 3; ++k) cells *= std::floor((hi[k] - lo[k]) / cell) + 1.0;
+    for (int k = 0; k < 3; ++k) cells *= std::floor(hi[k] / cell) - std::floor(lo[k] / cell) + 1.0;
     if (cells <= max_cells) break;
     cell *= 1.01 * std::cbrt(cells / max_cells);
   }
-  for (int k = 0; k < 3; ++k) dim[static_cast<std::size_t>(k)] = static_cast<int>(std::floor((hi[k] - lo[k]) / cell)) + 1;
+  for (int k = 0; k < 3; ++k) {
+    const auto u = static_cast<std::size_t>(k);
+    base[u]      = std::floor(lo[k] / cell);
+    dim[u]       = static_cast<int>(std::floor(hi[k] / cell) - base[u]) + 1;
+  }
   const int  ny = dim[1], nz = dim[2];
   const auto cells = static_cast<std::size_t>(dim[0]) * ny * nz;
   auto coord = [&](double v, int k) {  // non-finite: cell 0 (such a particle is compared with nothing near)
-    const double c = (v - lo[k]) / cell;
-    return std::isfinite(c) ? std::clamp(static_cast<int>(c), 0, dim[static_cast<std::size_t>(k)] - 1) : 0;
+    const auto   u = static_cast<std::size_t>(k);
+    const double c = std::floor(v / cell) - base[u];
+    return std::isfinite(c) ? std::clamp(static_cast<int>(c), 0, dim[u] - 1) : 0;
   };
 
   // counting sort of particles into cells (ascending particle id within a cell)
@@ -155,29 +164,20 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
     const auto [rq, cq] = grid_rc_[static_cast<std::size_t>(q)];
     const int  dr = rq - rp, dc = cq - cp;
     if (static_cast<double>(dr * dr + dc * dc) < lim2) return;  // rest-pose neighbours
-    self_pairs_.push_back({std::min(p, q), std::max(p, q)});
+    self_pairs_.push_back({p, q});
   };
-  for (int ix = 0; ix < dim[0]; ++ix)
-    for (int iy = 0; iy < ny; ++iy)
-      for (int iz = 0; iz < nz; ++iz) {
-        const auto          c  = static_cast<std::size_t>((ix * ny + iy) * nz + iz);
-        const std::int32_t  b0 = cell_start_[c], b1 = cell_start_[c + 1];
-        if (b0 == b1) continue;
-        for (std::int32_t s = b0; s < b1; ++s)
-          for (std::int32_t u = s + 1; u < b1; ++u) test(cell_items_[static_cast<std::size_t>(s)], cell_items_[static_cast<std::size_t>(u)]);
-        // the 13 neighbours after this cell in (x, y, z) order
-        for (int a = 0; a <= 1; ++a)
-          for (int b = (a == 0 ? 0 : -1); b <= 1; ++b)
-            for (int d = (a == 0 && b == 0 ? 1 : -1); d <= 1; ++d) {
-              const int jx = ix + a, jy = iy + b, jz = iz + d;
-              if (jx >= dim[0] || jy < 0 || jy >= ny || jz < 0 || jz >= nz) continue;
-              const auto         c2 = static_cast<std::size_t>((jx * ny + jy) * nz + jz);
-              const std::int32_t e0 = cell_start_[c2], e1 = cell_start_[c2 + 1];
-              for (std::int32_t s = b0; s < b1; ++s)
-                for (std::int32_t u = e0; u < e1; ++u)
-                  test(cell_items_[static_cast<std::size_t>(s)], cell_items_[static_cast<std::size_t>(u)]);
-            }
-      }
+  for (int p = 0; p < n; ++p) {
+    const int cx = coord(x[3 * p], 0), cy = coord(x[3 * p + 1], 1), cz = coord(x[3 * p + 2], 2);
+    for (int jx = std::max(cx - 1, 0); jx <= std::min(cx + 1, dim[0] - 1); ++jx)
+      for (int jy = std::max(cy - 1, 0); jy <= std::min(cy + 1, ny - 1); ++jy)
+        for (int jz = std::max(cz - 1, 0); jz <= std::min(cz + 1, nz - 1); ++jz) {
+          const auto c = static_cast<std::size_t>((jx * ny + jy) * nz + jz);
+          for (std::int32_t u = cell_start_[c]; u < cell_start_[c + 1]; ++u) {
+            const std::int32_t q = cell_items_[static_cast<std::size_t>(u)];
+            if (q > p) test(p, q);
+          }
+        }
+  }
 }
 
 void ClothModel::clear_friction_anchors() { std::fill(anchored_.begin(), anchored_.end(), 0); }
