@@ -3,10 +3,11 @@
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
-//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
+//                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
+// Each episode E draws its actions from its own stream (seed, E), so `--first E --episodes 1` replays it.
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -31,7 +32,7 @@ int main(int argc, char** argv) {
   double rtol = -1, atolx = -1, atolv = -1;
   int    maxord = -1, substeps = -1, lsetup = -1;
   std::string method = "bdf";
-  double friction = -1, nlcoef = -1, smooth = -1, feps = -1;
+  double friction = -1, self_friction = -1, self_feps = -1, nlcoef = -1, smooth = -1, feps = -1;
   double dgmax = -1;
   int    reuse = -1, first = 0;
   double stick = -1, stretch = -1, shear = -1;
@@ -64,6 +65,8 @@ int main(int argc, char** argv) {
     else if (k == "--first") first = std::atoi(v.c_str());
     else if (k == "--stick") stick = std::atof(v.c_str());
     else if (k == "--stretch") stretch = std::atof(v.c_str());
+    else if (k == "--self-friction") self_friction = std::atof(v.c_str());
+    else if (k == "--self-feps") self_feps = std::atof(v.c_str());
     else if (k == "--shear") shear = std::atof(v.c_str());
     else if (k == "--frame-stops") frame_stops = std::atoi(v.c_str());
     else if (k == "--krylov") krylov = std::atoi(v.c_str());
@@ -90,11 +93,13 @@ int main(int argc, char** argv) {
     if (friction >= 0) cfg.physics.ground_friction = cfg.physics.self_friction = friction;
     if (newton > 0) cfg.integrator.max_newton = newton;
     if (smooth >= 0) cfg.physics.contact_smooth = smooth;
-    if (feps > 0) cfg.physics.friction_vel_eps = feps;
+    if (feps > 0) cfg.physics.friction_vel_eps = cfg.physics.self_friction_vel_eps = feps;
     if (dgmax > 0) cfg.integrator.dgamma_max = dgmax;
     if (reuse >= 0) cfg.integrator.reuse_step = reuse != 0;
     if (stick >= 0) cfg.physics.ground_stick_k = stick;
     if (stretch > 0) cfg.physics.stretch_k = stretch;
+    if (self_friction >= 0) cfg.physics.self_friction = self_friction;
+    if (self_feps > 0) cfg.physics.self_friction_vel_eps = self_feps;
     if (shear > 0) cfg.physics.shear_k = shear;
     cfg.frame_stops = frame_stops != 0;
     if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
@@ -116,6 +121,7 @@ int main(int argc, char** argv) {
     for (int e = first; e < first + episodes; ++e) {
       auto t0 = std::chrono::steady_clock::now();
       env.reset(seed * 1000003ull + static_cast<std::uint64_t>(e), slot);
+      rng.seed(seed * 1000003ull + static_cast<std::uint64_t>(e) + 0x9e3779b97f4a7c15ull);  // per episode: --first E replays episode E
       const IntegratorStats ep0 = env.integrator_stats();
       reset_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       particles += env.dimx() * env.dimy();

@@ -294,7 +294,7 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
     }
   }
 
-  const double ds = self_distance_, eps2 = ph.friction_vel_eps * ph.friction_vel_eps;
+  const double ds = self_distance_, eps2 = ph.self_friction_vel_eps * ph.self_friction_vel_eps;
   for (const auto& [p, q] : self_pairs_) {
     const Vec3   d  = at(x, p) - at(x, q);
     const double r2 = d.squaredNorm();
@@ -382,7 +382,7 @@ void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, 
       out.cd[u] -= cf.df_dvsep * nn;
     }
   }
-  const double ds = self_distance_, eps2 = ph.friction_vel_eps * ph.friction_vel_eps;
+  const double ds = self_distance_, eps2 = ph.self_friction_vel_eps * ph.self_friction_vel_eps;
   for (const auto& [p, q] : self_pairs_) {
     const Vec3   d  = at(x, p) - at(x, q);
     const double r2 = d.squaredNorm();

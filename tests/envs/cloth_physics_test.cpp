@@ -38,6 +38,7 @@ ClothPhysics test_physics() {
   ClothPhysics p;
   if (const char* e = std::getenv("CLOTH_SELFMU")) p.self_friction = std::atof(e);
   if (const char* e = std::getenv("CLOTH_EPS")) p.friction_vel_eps = std::atof(e);
+  if (const char* e = std::getenv("CLOTH_SELF_EPS")) p.self_friction_vel_eps = std::atof(e);
   if (const char* e = std::getenv("CLOTH_KAPPA")) p.contact_kappa = std::atof(e);
   if (const char* e = std::getenv("CLOTH_BETA")) p.spring_damping = std::atof(e);
   return p;
