@@ -44,6 +44,21 @@ float lambert(const Vec3& n, const Vec3& l, float ambient) {
   return ambient + (1.0f - ambient) * static_cast<float>(std::max(0.0, n.dot(l)));
 }
 
+// A triangle's flat two-sided shading: its colour (the side facing the camera) times Lambert's
+// term; false for a degenerate triangle.
+bool shade_triangle(const ClothRenderConfig& cfg, const Vec3& pa, const Vec3& pb, const Vec3& pc, std::array<float, 3>& rgb) {
+  Vec3         nrm = (pc - pa).cross(pb - pa);  // +y on the flat rest grid
+  const double len = nrm.norm();
+  if (len < 1e-14) return false;
+  nrm /= len;
+  const bool front = nrm.dot(cfg.camera.position - (pa + pb + pc) / 3.0) >= 0.0;
+  if (!front) nrm = -nrm;
+  const float lit = lambert(nrm, cfg.light, cfg.ambient);
+  const auto& col = front ? cfg.front : cfg.back;
+  for (std::size_t k = 0; k < 3; ++k) rgb[k] = col[k] * lit;
+  return true;
+}
+
 // The ground plane (0.1 m checker, sky above the horizon) as full x full RGB samples.
 std::vector<float> floor_samples(const ClothRenderConfig& cfg, int full) {
   std::vector<float> rgb(static_cast<std::size_t>(full) * full * 3);
@@ -166,18 +181,11 @@ void ClothRenderer::render(int dimx, int dimy, std::span<const double> x, std::s
   auto tri = [&](std::size_t ia, std::size_t ib, std::size_t ic) {
     const Vec3 &a = proj_[ia], &b = proj_[ib], &c = proj_[ic];
     if (a.z() <= 0 || b.z() <= 0 || c.z() <= 0) return;
-    Vec3         nrm = (pos(ic) - pos(ia)).cross(pos(ib) - pos(ia));  // +y on the flat rest grid
-    const double len = nrm.norm();
-    if (len < 1e-14) return;
-    nrm /= len;
-    const Vec3 centroid = (pos(ia) + pos(ib) + pos(ic)) / 3.0;
-    const bool front    = nrm.dot(eye - centroid) >= 0.0;
-    if (!front) nrm = -nrm;
+    std::array<float, 3> rgb_tri{};
+    if (!shade_triangle(cfg_, pos(ia), pos(ib), pos(ic), rgb_tri)) return;
     const double area = (b.x() - a.x()) * (c.y() - a.y()) - (c.x() - a.x()) * (b.y() - a.y());
     if (std::abs(area) < 1e-12) return;
-    const float  lit = lambert(nrm, cfg_.light, cfg_.ambient);
-    const auto&  col = front ? cfg_.front : cfg_.back;
-    const float  cr = col[0] * lit, cg = col[1] * lit, cb = col[2] * lit;
+    const float cr = rgb_tri[0], cg = rgb_tri[1], cb = rgb_tri[2];
     // 1/z = iz_a + dzx (sx - a.x) + dzy (sy - a.y)
     const double iza = 1.0 / a.z(), dzb = 1.0 / b.z() - iza, dzc = 1.0 / c.z() - iza;
     const double dzx = (dzb * (c.y() - a.y()) - dzc * (b.y() - a.y())) / area;
@@ -277,15 +285,8 @@ void render_reference(const ClothRenderConfig& config, int dimx, int dimy, std::
   auto tri = [&](std::size_t ia, std::size_t ib, std::size_t ic) {
     const Vec3 &a = proj[ia], &b = proj[ib], &c = proj[ic];
     if (a.z() <= 0 || b.z() <= 0 || c.z() <= 0) return;
-    Vec3       nrm  = (pos(ic) - pos(ia)).cross(pos(ib) - pos(ia));  // +y on the flat rest grid
-    const double len = nrm.norm();
-    if (len < 1e-14) return;
-    nrm /= len;
-    const Vec3  centroid = (pos(ia) + pos(ib) + pos(ic)) / 3.0;
-    const bool  front    = nrm.dot(cfg.camera.position - centroid) >= 0.0;
-    if (!front) nrm = -nrm;
-    const float lit = lambert(nrm, cfg.light, cfg.ambient);
-    const auto& col = front ? cfg.front : cfg.back;
+    std::array<float, 3> shade{};
+    if (!shade_triangle(cfg, pos(ia), pos(ib), pos(ic), shade)) return;
     const double area = (b.x() - a.x()) * (c.y() - a.y()) - (c.x() - a.x()) * (b.y() - a.y());
     if (std::abs(area) < 1e-12) return;
     const int x0 = std::max(0, static_cast<int>(std::floor(std::min({a.x(), b.x(), c.x()}))));
@@ -304,7 +305,7 @@ void render_reference(const ClothRenderConfig& config, int dimx, int dimy, std::
         const float z = static_cast<float>(1.0 / (w0 * ia_z + w1 * ib_z + w2 * ic_z));
         if (z >= depth[u]) continue;
         depth[u] = z;
-        for (int k = 0; k < 3; ++k) color[3 * u + k] = col[static_cast<std::size_t>(k)] * lit;
+        for (int k = 0; k < 3; ++k) color[3 * u + k] = shade[static_cast<std::size_t>(k)];
       }
   };
   for (int r = 0; r + 1 < dimy; ++r)
