@@ -1,8 +1,8 @@
 #include "envs/cloth/cloth_model.h"
 
 #include <algorithm>
-#include <limits>
 #include <cmath>
+#include <limits>
 
 #include "common/error.h"
 
@@ -73,7 +73,7 @@ ClothModel::ClothModel(int dimx, int dimy, double spacing, const ClothPhysics& p
       add(r, c, r, c - 2, SpringKind::bend);     // bend: two steps along the row and the column
       add(r, c, r - 2, c, SpringKind::bend);
     }
-  // rhs() and the preconditioner keep each particle's spring sum in registers: springs grouped by i, j < i
+  // rhs() keeps each particle's spring sum in registers: springs grouped by i, with j < i
   for (std::size_t k = 0; k < springs_.size(); ++k)
     LOOM_CHECK(springs_[k].j < springs_[k].i && (k == 0 || springs_[k - 1].i <= springs_[k].i),
                "cloth springs must be grouped by i with j < i (spring {})", k);
