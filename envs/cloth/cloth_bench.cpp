@@ -7,8 +7,11 @@
 //                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
-// Each episode E draws its actions from its own stream (seed, E), so `--first E --episodes 1` replays it.
+// Each episode E draws its actions from its own stream (seed, E), so `--first E --episodes 1` replays it;
+// the summary ends with the median and the five slowest episodes' CPU-s.
+#include <algorithm>
 #include <chrono>
+#include <functional>
 #include <cmath>
 #include <ctime>
 #include <limits>
@@ -118,6 +121,7 @@ int main(int argc, char** argv) {
     long   total_steps = 0, failed = 0, particles = 0, non_finite_outputs = 0;
     double step_cpu = 0.0, step_seconds = 0.0, reset_seconds = 0.0, final_perf = 0.0;
     IntegratorStats sum;  // solver work of the steps (not the resets), summed over episodes
+    std::vector<std::pair<double, int>> episode_cpus;  // (CPU-s of its steps, episode)
     for (int e = first; e < first + episodes; ++e) {
       auto t0 = std::chrono::steady_clock::now();
       env.reset(seed * 1000003ull + static_cast<std::uint64_t>(e), slot);
@@ -179,7 +183,9 @@ int main(int argc, char** argv) {
         sum.psetup_seconds += ep1.psetup_seconds - (same ? ep0.psetup_seconds : 0);
         sum.psolve_seconds += ep1.psolve_seconds - (same ? ep0.psolve_seconds : 0);
       }
-      step_cpu += static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+      const double episode_cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+      step_cpu += episode_cpu;
+      episode_cpus.push_back({episode_cpu, e});
       const float fp = batch.buffers().field<float>("normalized_performance")[0];
       final_perf += fp;
       std::uint64_t fails = 0;
@@ -203,6 +209,13 @@ int main(int argc, char** argv) {
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
     std::printf("mean final normalized performance %.4f\n", final_perf / episodes);
+    if (!episode_cpus.empty()) {  // random actions' cost is heavy-tailed: the median and the slowest episodes
+      std::sort(episode_cpus.begin(), episode_cpus.end(), std::greater<>());
+      std::printf("CPU-s per episode: median %.2f; slowest", episode_cpus[episode_cpus.size() / 2].first);
+      for (std::size_t i = 0; i < std::min<std::size_t>(5, episode_cpus.size()); ++i)
+        std::printf(" %.2f (episode %d)", episode_cpus[i].first, episode_cpus[i].second);
+      std::printf("\n");
+    }
     if (images > 0) {  // the renderer alone, on the last state: loom's and the reference's
       std::vector<std::uint8_t> rgb(static_cast<std::size_t>(images) * images * 3);
       const Eigen::VectorXd     x = env.positions();
