@@ -81,6 +81,10 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
+  if (episodes < 1 || steps < 1) {
+    std::fprintf(stderr, "--episodes and --steps must be at least 1 (got %d and %d)\n", episodes, steps);
+    return 2;
+  }
   try {
     ClothFoldConfig cfg = ClothFoldConfig::named(resolution);
     cfg.integrator.precond = precond == "jacobi" ? Preconditioner::block_jacobi
