@@ -43,11 +43,11 @@ struct ClothPhysics {
                                       // Coulomb only, which lets the fixed half creep while pulled)
   double self_friction    = 1.0;      // FleX particleFriction
   double friction_vel_eps = 0.03;     // m/s, regularization of Coulomb friction below this slip speed
+                                      // (0.01 made Newton fail on cloth dragged over cloth/ground)
   double self_friction_vel_eps = 0.1;  // m/s, the same for cloth-cloth contacts: at 0.03 a few crumpled
                                       // cloths chattered in self-contact (30-60 CVODE steps per frame);
                                       // 0.1 removed that tail at no measurable cost to the expert
                                       // (docs/results.md, ninth session)
-                                      // (0.01 made Newton fail on cloth dragged over cloth/ground)
   double self_distance    = 0.01125;  // m, FleX particle interaction radius; raised to 0.8*spacing
   double picker_radius    = 0.05;     // m, picker sphere
   double picker_contact   = 0.005;    // m, FleX collisionDistance for particle-shape contact

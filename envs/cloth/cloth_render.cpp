@@ -59,6 +59,20 @@ bool shade_triangle(const ClothRenderConfig& cfg, const Vec3& pa, const Vec3& pb
   return true;
 }
 
+// Where the ray eye + t d (d with view-axis component 1) first meets a picker sphere (oc = eye -
+// centre): the depth t, or a value <= 0 for a miss or a sphere behind the camera.
+double picker_hit(const Vec3& oc, const Vec3& d, double radius) {
+  const double A = d.squaredNorm(), B = 2.0 * oc.dot(d), C = oc.squaredNorm() - radius * radius;
+  const double disc = B * B - 4 * A * C;
+  return disc < 0 ? -1.0 : (-B - std::sqrt(disc)) / (2 * A);
+}
+
+// The picker's colour at that hit: Lambert on the sphere's normal.
+void shade_picker(const ClothRenderConfig& cfg, const Vec3& oc, const Vec3& d, double t, double radius, float* rgb) {
+  const float lit = lambert((oc + t * d) / radius, cfg.light, cfg.ambient);
+  for (std::size_t k = 0; k < 3; ++k) rgb[k] = cfg.picker[k] * lit;
+}
+
 // The ground plane (0.1 m checker, sky above the horizon) as full x full RGB samples.
 std::vector<float> floor_samples(const ClothRenderConfig& cfg, int full) {
   std::vector<float> rgb(static_cast<std::size_t>(full) * full * 3);
@@ -141,7 +155,7 @@ void ClothRenderer::render(int dimx, int dimy, std::span<const double> x, std::s
   ensure_floor(size);
   std::copy(floor_out_.begin(), floor_out_.end(), rgb.begin());
 
-  // Project; the sample rectangle [sx0, sx1] x [sy0, sy1] that anything drawn can touch.
+  // Project; [lo_x, hi_x] x [lo_y, hi_y]: the samples that anything drawn can touch.
   const std::size_t n   = static_cast<std::size_t>(dimx) * dimy;
   const Basis       cam = basis(cfg_.camera);
   const Vec3&       eye = cfg_.camera.position;
@@ -249,16 +263,11 @@ void ClothRenderer::render(int dimx, int dimy, std::span<const double> x, std::s
     for (int py = r.y0; py <= r.y1; ++py)
       for (int px = r.x0; px <= r.x1; ++px) {
         const Vec3   d = ray_with(cam, px + 0.5, py + 0.5, full);
-        const double A = d.squaredNorm(), B = 2.0 * oc.dot(d), C = oc.squaredNorm() - picker_radius * picker_radius;
-        const double disc = B * B - 4 * A * C;
-        if (disc < 0) continue;
-        const double t = (-B - std::sqrt(disc)) / (2 * A);
+        const double t = picker_hit(oc, d, picker_radius);
         const auto   u = static_cast<std::size_t>(py) * full + px;
         if (t <= 0 || static_cast<float>(1.0 / t) <= inv_depth_[u]) continue;
-        inv_depth_[u]   = static_cast<float>(1.0 / t);
-        const Vec3  nrm = (oc + t * d) / picker_radius;
-        const float lit = lambert(nrm, cfg_.light, cfg_.ambient);
-        for (int k = 0; k < 3; ++k) color_[3 * u + k] = cfg_.picker[static_cast<std::size_t>(k)] * lit;
+        inv_depth_[u] = static_cast<float>(1.0 / t);
+        shade_picker(cfg_, oc, d, t, picker_radius, &color_[3 * u]);
       }
   }
   box_filter(color_, full, ox0, ox1, oy0, oy1, size, rgb);
@@ -325,17 +334,12 @@ void render_reference(const ClothRenderConfig& config, int dimx, int dimy, std::
     const Vec3 oc = cfg.camera.position - s;
     for (int py = y0; py <= y1; ++py)
       for (int px = x0; px <= x1; ++px) {
-        const Vec3   d  = cfg.camera.ray(px + 0.5, py + 0.5, full);
-        const double A = d.squaredNorm(), B = 2.0 * oc.dot(d), C = oc.squaredNorm() - picker_radius * picker_radius;
-        const double disc = B * B - 4 * A * C;
-        if (disc < 0) continue;
-        const double t = (-B - std::sqrt(disc)) / (2 * A);
+        const Vec3   d = cfg.camera.ray(px + 0.5, py + 0.5, full);
+        const double t = picker_hit(oc, d, picker_radius);
         const auto   u = static_cast<std::size_t>(py) * full + px;
         if (t <= 0 || t >= depth[u]) continue;
-        depth[u]      = static_cast<float>(t);
-        const Vec3 nrm = (oc + t * d) / picker_radius;
-        const float lit = lambert(nrm, cfg.light, cfg.ambient);
-        for (int k = 0; k < 3; ++k) color[3 * u + k] = cfg.picker[static_cast<std::size_t>(k)] * lit;
+        depth[u] = static_cast<float>(t);
+        shade_picker(cfg, oc, d, t, picker_radius, &color[3 * u]);
       }
   }
 
