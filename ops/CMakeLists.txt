@@ -1,4 +1,4 @@
-add_library(loom_ops STATIC op_table.cpp binary.cpp broadcast.cpp matmul.cpp conv1d.cpp group_norm.cpp
+add_library(loom_ops STATIC op_table.cpp binary.cpp broadcast.cpp matmul.cpp conv1d.cpp conv1d_winograd.cpp group_norm.cpp
             mish.cpp activation.cpp gemm.cpp shape_ops.cpp embedding.cpp loss.cpp autodiff_ops.cpp
             conv2d.cpp conv2d_dnnl.cpp pool2d.cpp spatial_softmax.cpp
             layer_norm.cpp softmax.cpp dropout.cpp attention.cpp)

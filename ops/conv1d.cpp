@@ -2,9 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
 #include <utility>
 
 #include "ops/binary.h"
+#include "ops/conv1d_winograd.h"
 #include "ops/broadcast.h"
 #include "ops/gemm.h"
 #include "ops/kernel.h"
@@ -28,6 +30,21 @@ struct Geo {
 Geo geo(const Shape& x, const Shape& y, const Shape& w, const Conv1dAttrs& a) {
   return {x[0], x[1], x[2], y[1], y[2], w[2], a.stride, a.pad};
 }
+
+// The Winograd kernels' view of each pass (ops/conv1d_winograd.h), when they serve it:
+//   conv1d:    x -> y as is;
+//   conv1d_dx: dy -> dx, a convolution with the weights flipped and transposed, padding k-1-p;
+//   conv1d_dw: the weight gradient of x -> y.
+std::optional<winograd::Conv1dGeo> winograd_forward(const Geo& g) {
+  if (!winograd::applies(g.b, g.to, static_cast<int>(g.k), g.s, g.p)) return std::nullopt;
+  return winograd::Conv1dGeo{g.b, g.ci, g.ti, g.co, g.to, static_cast<int>(g.k), g.p};
+}
+std::optional<winograd::Conv1dGeo> winograd_adjoint(const Geo& g) {
+  const int p = static_cast<int>(g.k) - 1 - g.p;
+  if (!winograd::applies(g.b, g.ti, static_cast<int>(g.k), g.s, p)) return std::nullopt;
+  return winograd::Conv1dGeo{g.b, g.co, g.to, g.ci, g.ti, static_cast<int>(g.k), p};
+}
+winograd::Scratch winograd_scratch(const KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
 
 // cols [Ci*K, To] of one batch row x_b [Ci, Ti], written with row stride ld (the columns of
 // several batch rows sit side by side); zero where the window leaves the input
@@ -103,6 +120,7 @@ void conv1d_fast(const KernelCtx& c) {
   const std::int64_t cik = g.ci * g.k, nco = co_blocks(g), co_per = (g.co + nco - 1) / nco;
   const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
   const float*       bias  = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
+  if (const auto wg = winograd_forward(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), false, bias, c.out, winograd_scratch(c));
   c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
@@ -126,7 +144,13 @@ void conv1d_fast(const KernelCtx& c) {
 
 std::int64_t conv1d_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
+  if (const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>())))
+    return winograd::worker_floats(*wg);
   return (w[1] * w[2] + w[0]) * kBatchChunk * n.shape[2];  // cols + Y of one chunk
+}
+std::int64_t conv1d_shared(const graph::Graph& gr, const graph::Node& n) {
+  const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
+  return wg ? winograd::forward_shared(*wg) : 0;
 }
 
 void conv1d_backward(graph::BackwardCtx& c) {
@@ -160,6 +184,7 @@ void conv1d_dx_ref(const KernelCtx& c) {
 void conv1d_dx_fast(const KernelCtx& c) {
   const Geo          g   = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
   const std::int64_t cik = g.ci * g.k;
+  if (const auto wg = winograd_adjoint(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), true, nullptr, c.out, winograd_scratch(c));
   c.par.for_range((g.b + kBatchChunk - 1) / kBatchChunk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* dyg = col + cik * kBatchChunk * g.to;         // [Co, chunk*To]
@@ -182,7 +207,14 @@ void conv1d_dx_fast(const KernelCtx& c) {
 
 std::int64_t conv1d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
+  if (const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>())))
+    return winograd::worker_floats(*wg);
   return (w[1] * w[2] + w[0]) * kBatchChunk * gr.node(n.inputs[0]).shape[2];
+}
+
+std::int64_t conv1d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
+  const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
+  return wg ? winograd::forward_shared(*wg) : 0;
 }
 
 // z = A_w^T u  =>  du = A_w dz = conv1d(dz, w),  dw = conv1d_dw(u, dz)
@@ -223,6 +255,7 @@ std::int64_t dw_step_rows(const Geo& g) { return std::clamp<std::int64_t>(kDwInn
 // writer per element; finally dw[:, block] = dwt^T.
 void conv1d_dw_fast(const KernelCtx& c) {
   const Geo          g   = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd_scratch(c));
   const std::int64_t cik = g.ci * g.k, blk_w = dw_block(g), step = dw_step_rows(g);
   float*             dyt = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {
@@ -263,9 +296,12 @@ void conv1d_dw_fast(const KernelCtx& c) {
 
 std::int64_t conv1d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd::worker_floats(*wg);
   return dw_block(g) * (dw_step_rows(g) * g.to + g.co);  // cols of one step + dwt
 }
 std::int64_t conv1d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
+  const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd::weight_grad_shared(*wg);
   return gr.node(n.inputs[0]).shape.numel();  // dyt [B*To, Co]
 }
 
@@ -335,8 +371,9 @@ Tensor conv_transpose1d(const graph::Scope& s, Tensor x, int out, int k, const C
   return y;
 }
 
-const graph::OpDef conv1d_op    = {"conv1d", conv1d_ref, conv1d_fast, conv1d_backward, conv1d_scratch};
-const graph::OpDef conv1d_dx_op = {"conv1d_dx", conv1d_dx_ref, conv1d_dx_fast, conv1d_dx_backward, conv1d_dx_scratch};
+const graph::OpDef conv1d_op    = {"conv1d", conv1d_ref, conv1d_fast, conv1d_backward, conv1d_scratch, false, conv1d_shared};
+const graph::OpDef conv1d_dx_op = {"conv1d_dx", conv1d_dx_ref, conv1d_dx_fast, conv1d_dx_backward, conv1d_dx_scratch,
+                                   false, conv1d_dx_shared};
 const graph::OpDef conv1d_dw_op = {"conv1d_dw", conv1d_dw_ref, conv1d_dw_fast, conv1d_dw_backward, conv1d_dw_scratch,
                                    false, conv1d_dw_shared};
 

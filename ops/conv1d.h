@@ -5,7 +5,10 @@
 // ConvTranspose1d is conv1d_dx with the transposed conv's weight [Ci, Co, K] read as [Co', Ci', K]:
 // PyTorch's layout for it is exactly the adjoint's, so no weight shuffle is needed.
 //
-// Fast kernels (im2col + Eigen GEMM), work items fixed so bits do not depend on threads:
+// Fast kernels. Stride 1, k = 3 or 5, at least 64 tiles of 4 outputs in the batch (training and
+// batched sampling): Winograd F(4, k) for all three passes (conv1d_winograd.h; 2.5x fewer flops
+// for k = 5). Otherwise (batch-1 sampling, stride 2, other k): im2col + GEMM (ops/gemm.h), work
+// items fixed so bits do not depend on threads:
 //   conv1d, conv1d_dx: one chunk of 16 batch rows per item: one GEMM with N = 16*To over the
 //                      chunk's im2col columns in per-worker scratch;
 //   conv1d_dw:         dy regathered once to [Co, B*To]; then one block of 128 (ci, kk) columns of

@@ -87,6 +87,15 @@ int main(int argc, char** argv) {
       {"small_dw_l1 64x128x1024 (B^T)", false, true, 64, 128, 1024},
       {"small_dw_l1 as NN: cols dyt 128x64x1024", false, false, 128, 64, 1024},
       {"paper_fwd_l1 256x256x1280", false, false, 256, 256, 1280},
+      // Winograd F(4, 5) point products (ops/conv1d_winograd.h), B = 64: forward Vt Ut
+      // [cols, co] = [cols, ci] [ci, co]; weight gradient dMt^T Vt [co, ci] = [cols, co]^T [cols, ci]
+      {"wino_fwd_l1 256x64x64", false, false, 256, 64, 64},
+      {"wino_fwd_l2 128x128x128", false, false, 128, 128, 128},
+      {"wino_fwd_l3 64x256x256", false, false, 64, 256, 256},
+      {"wino_dw_l1 64x64x256 (A^T)", true, false, 64, 64, 256},
+      {"wino_dw_l3 256x256x64 (A^T)", true, false, 256, 256, 64},
+      {"wino_dw_l1 as NN 64x64x256", false, false, 64, 64, 256},
+      {"wino_dw_l3 as NN 256x256x64", false, false, 256, 256, 64},
       // batch 1 (sampling): one sample's time steps are the GEMM's columns
       {"b1_small_fwd_l1 64x16x320", false, false, 64, 16, 320},
       {"b1_small_fwd_l3 256x4x1280", false, false, 256, 4, 1280},

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include "graph/program.h"
+#include "ops/conv1d_winograd.h"
 #include "ops/ops.h"
 #include "tests/ops/golden.h"
 #include "tests/ops/op_harness.h"
@@ -87,16 +88,52 @@ TEST(Conv1d, LongBatchesWithATailMatchRefAndSplit) {
   // 70 rows: eight full chunks of 8 and a partial one, with the fused bias, stride 2, the
   // transposed convolution (k4 s2 p1) and the weight gradient's batch steps
   for (const OpCase& c :
-       {OpCase{.inputs = {{{70, 20, 16}}, {{24, 20, 5}}, {{24}}},
-               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, 2, x[2]); }},
+       {OpCase{.inputs   = {{{70, 20, 16}}, {{24, 20, 5}}, {{24}}},
+               .build    = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, 2, x[2]); },
+               .fast_tol = 1e-5f},
         OpCase{.inputs = {{{70, 6, 9}}, {{5, 6, 3}}}, .build = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 2, 1); }},
         OpCase{.inputs = {{{70, 5, 4}}, {{5, 6, 4}}},
                .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dx(x[0], x[1], 8, 2, 1); }},
         OpCase{.inputs = {{{70, 24, 16}}, {{70, 20, 16}}},
-               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 5, 1, 2); }}}) {
+               .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dw(x[0], x[1], 5, 1, 2); },
+               .fast_tol = 1e-5f}}) {  // 70 x 4 tiles: the Winograd kernels (as the first case)
     check_fast_matches_ref(c);
     check_split_invariance(c);
   }
+}
+
+// Batches of at least winograd::kMinCols tiles of 4 outputs take the Winograd F(4, k) kernels
+// (ops/conv1d_winograd.h) in all three passes: forward, conv1d_dx (its adjoint) and conv1d_dw.
+// Channel counts off multiples of 8 (the transforms' vector tails), a partial last tile, both
+// kernel sizes and every padding from 0 to k - 1.
+TEST(Conv1d, WinogradMatchesRefAndSplits) {
+  struct Geo {
+    std::int64_t b, ci, t, co;
+    int          k, p;
+    bool         bias;
+  };
+  for (const Geo& c : {Geo{20, 12, 14, 20, 5, 2, true}, Geo{16, 9, 16, 11, 3, 1, false}, Geo{24, 10, 13, 7, 5, 0, false},
+                       Geo{16, 8, 16, 8, 5, 4, true}, Geo{16, 20, 16, 36, 3, 2, false}, Geo{64, 3, 4, 17, 5, 2, true}}) {
+    SCOPED_TRACE(testing::Message() << "b " << c.b << " ci " << c.ci << " t " << c.t << " co " << c.co << " k " << c.k
+                                    << " p " << c.p);
+    const std::int64_t to = c.t + 2 * c.p - c.k + 1;
+    ASSERT_TRUE(ops::winograd::applies(c.b, to, c.k, 1, c.p));                // forward and weight gradient
+    ASSERT_TRUE(ops::winograd::applies(c.b, c.t, c.k, 1, c.k - 1 - c.p));     // conv1d_dx
+    std::vector<InputSpec> in{{{c.b, c.ci, c.t}}, {{c.co, c.ci, c.k}}};
+    if (c.bias) in.push_back({{c.co}});
+    const OpCase oc{.inputs   = in,
+                    .build    = [=](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, c.p, c.bias ? x[2] : Tensor{}); },
+                    .fast_tol = 1e-5f};
+    check_fast_matches_ref(oc);
+    check_split_invariance(oc);
+  }
+}
+
+// At the small U-Net's widths the transformed sums stay within 1e-5 of the double reference.
+TEST(Conv1d, WinogradAtUnetWidthsMatchesRef) {
+  check_fast_matches_ref({.inputs   = {{{16, 128, 16}}, {{128, 128, 5}}},
+                          .build    = [](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], 1, 2); },
+                          .fast_tol = 1e-5f});
 }
 
 TEST(Conv1d, ForwardMatchesTorchGolden) {

@@ -1,0 +1,317 @@
+#include "ops/conv1d_winograd.h"
+
+#include <algorithm>
+#include <cstring>
+#include <type_traits>
+#include <utility>
+
+#include "ops/gemm.h"
+
+// The 32-byte vectors (v8, below) never cross a non-inlined call in this file, so GCC's note on
+// their ABI (debug builds without -mavx) does not apply.
+#pragma GCC diagnostic ignored "-Wpsabi"
+
+namespace loom::ops::winograd {
+
+namespace {
+
+// ---- the transforms, built at compile time -----------------------------------------------------
+// A^T [4, n], G [n, k], B^T [n, n] of F(4, k) for correlation, y_i = sum_j w_j d_{i+j}: the
+// transpose of Toom-Cook linear convolution c = V^-1 [(V_k w) (.) (V_4 h)], so
+// y = V_4^T [(V_k w) (.) (V^-T d)]: A^T = V_4^T, G = V_k, B^T = V^-T, where V_c [n, c] evaluates a
+// polynomial of c coefficients at the points (the last row: at infinity, its leading coefficient).
+// The finite points are 0, 1, -1, 2, -2 (, 1/2, -1/2 for k = 5): small and exact in binary. The
+// matrices are constants, so the compiler folds their zeros and ones into the loops below.
+
+template <int K>
+struct Transforms {
+  static constexpr int N = kTile + K - 1;
+  double               at[kTile][N]{};
+  double               g[N][K]{};
+  double               bt[N][N]{};
+};
+
+constexpr double abs_c(double v) { return v < 0 ? -v : v; }
+
+template <int K>
+constexpr Transforms<K> make_transforms() {
+  constexpr int N = Transforms<K>::N;
+  const double  pts[7]{0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5};
+  auto          vandermonde = [&](int row, int col) {  // V[row][col], any number of columns
+    if (row == N - 1) return 0.0;                        // infinity: set by the callers
+    double v = 1.0;
+    for (int e = 0; e < col; ++e) v *= pts[row];
+    return v;
+  };
+  Transforms<K> t;
+  for (int p = 0; p < N; ++p) {
+    for (int i = 0; i < kTile; ++i) t.at[i][p] = p == N - 1 ? (i == kTile - 1 ? 1.0 : 0.0) : vandermonde(p, i);
+    for (int j = 0; j < K; ++j) t.g[p][j] = p == N - 1 ? (j == K - 1 ? 1.0 : 0.0) : vandermonde(p, j);
+  }
+  // B^T = V^-T for the square V [N, N]: Gauss-Jordan with partial pivoting, in double
+  double v[N][N]{}, inv[N][N]{};
+  for (int r = 0; r < N; ++r)
+    for (int c = 0; c < N; ++c) {
+      v[r][c]   = r == N - 1 ? (c == N - 1 ? 1.0 : 0.0) : vandermonde(r, c);
+      inv[r][c] = r == c ? 1.0 : 0.0;
+    }
+  for (int c = 0; c < N; ++c) {
+    int piv = c;
+    for (int r = c + 1; r < N; ++r)
+      if (abs_c(v[r][c]) > abs_c(v[piv][c])) piv = r;
+    for (int e = 0; e < N; ++e) {
+      std::swap(v[c][e], v[piv][e]);
+      std::swap(inv[c][e], inv[piv][e]);
+    }
+    const double d = v[c][c];
+    for (int e = 0; e < N; ++e) v[c][e] /= d, inv[c][e] /= d;
+    for (int r = 0; r < N; ++r) {
+      if (r == c || v[r][c] == 0.0) continue;
+      const double f = v[r][c];
+      for (int e = 0; e < N; ++e) v[r][e] -= f * v[c][e], inv[r][e] -= f * inv[c][e];
+    }
+  }
+  for (int p = 0; p < N; ++p)
+    for (int j = 0; j < N; ++j) {
+      const double x = inv[j][p];
+      t.bt[p][j]     = abs_c(x) < 1e-12 ? 0.0 : x;  // exact zeros stay zeros
+    }
+  return t;
+}
+
+template <int K>
+inline constexpr Transforms<K> kTransforms = make_transforms<K>();
+
+template <int K>
+constexpr float at_(int i, int p) { return static_cast<float>(kTransforms<K>.at[i][p]); }
+template <int K>
+constexpr float g_(int p, int j) { return static_cast<float>(kTransforms<K>.g[p][j]); }
+template <int K>
+constexpr float bt_(int p, int j) { return static_cast<float>(kTransforms<K>.bt[p][j]); }
+
+// Compile-time loops, so every coefficient is a constant and zero terms vanish.
+template <int... I, typename F>
+constexpr void unroll_seq(std::integer_sequence<int, I...>, F&& f) { (f(std::integral_constant<int, I>{}), ...); }
+template <int Count, typename F>
+constexpr void unroll(F&& f) { unroll_seq(std::make_integer_sequence<int, Count>{}, f); }
+
+// acc = sum_j coef(Row, j) * x[j] over the nonzero coefficients, in order of j; T is float or v8
+template <int Row, int J, typename T, typename Coef>
+inline T dot_row(const T* x, Coef coef) {
+  T    acc{};
+  bool any = false;
+  unroll<J>([&](auto j) {
+    constexpr float c = coef(Row, decltype(j)::value);
+    if constexpr (c != 0.0f) {
+      if (!any) acc = c * x[j.value];
+      else acc += c * x[j.value];
+      any = true;
+    }
+  });
+  return acc;
+}
+
+using v8 = float __attribute__((vector_size(32)));  // GCC vector extension: AVX where the build has it
+inline v8   load8(const float* p) { v8 v; std::memcpy(&v, p, sizeof v); return v; }
+inline void store8(float* p, v8 v) { std::memcpy(p, &v, sizeof v); }
+
+// out[r][e] = sum_j coef(r, j) in[j][e] for e < len: R rows from C rows by a constant matrix, 8
+// elements at a time, then one at a time
+template <int R, int C, typename Coef>
+void transform_rows(float* const* out, const float* const* in, std::int64_t len, Coef coef) {
+  std::int64_t e = 0;
+  for (; e + 8 <= len; e += 8) {
+    v8 x[C];
+    unroll<C>([&](auto j) { x[j.value] = load8(in[j.value] + e); });
+    unroll<R>([&](auto r) { store8(out[r.value] + e, dot_row<decltype(r)::value, C>(x, coef)); });
+  }
+  for (; e < len; ++e) {
+    float x[C];
+    unroll<C>([&](auto j) { x[j.value] = in[j.value][e]; });
+    unroll<R>([&](auto r) { out[r.value][e] = dot_row<decltype(r)::value, C>(x, coef); });
+  }
+}
+
+// ---- layouts -------------------------------------------------------------------------------------
+// Inside, channels are the contiguous axis, so every transform is a loop over channels that
+// the compiler vectorizes:
+//   Ut [n][ci][co]  transformed weights        Vt [n][cols][ci]  transformed input tiles
+//   Mt [n][cols][co] = Vt_p Ut_p (forward)      dMt [n][cols][co] = A dy per tile (weight grad)
+//   dU [n][co][ci]  = dMt_p^T Vt_p (weight grad)
+// Per batch row, x (or dy) is first transposed to [t][c] in the worker's scratch, and y from
+// [t][c] back to [c][t].
+
+constexpr std::int64_t kColBlock = 256;  // forward GEMM rows (tile columns) per work item
+constexpr std::int64_t kRowBlock = 128;  // weight-gradient GEMM rows (output channels) per work item
+constexpr std::int64_t kOBlock   = 16;   // output channels per step of the weight transform
+
+// xt [tiles*4 + k - 1][ci] = x[b] transposed, zero where the padded window leaves [0, ti)
+void transpose_padded(const Conv1dGeo& g, const float* xb, float* xt) {
+  const std::int64_t span = g.tiles() * kTile + g.k - 1;
+  const std::int64_t q0 = g.p, q1 = std::min(span, g.ti + g.p);
+  std::fill(xt, xt + q0 * g.ci, 0.0f);
+  std::fill(xt + q1 * g.ci, xt + span * g.ci, 0.0f);
+  for (std::int64_t c = 0; c < g.ci; ++c)
+    for (std::int64_t q = q0; q < q1; ++q) xt[q * g.ci + c] = xb[c * g.ti + (q - g.p)];
+}
+
+// Vt rows of batch row b: Vt[p][b*tiles + tile][:] = sum_j B^T[p][j] xt[tile*4 + j][:]
+template <int K>
+void input_transform(const Conv1dGeo& g, const float* xt, std::int64_t b, float* vt) {
+  constexpr int      N     = kTile + K - 1;
+  const std::int64_t tiles = g.tiles(), cols = g.cols(), ci = g.ci;
+  for (std::int64_t tile = 0; tile < tiles; ++tile) {
+    const float* src[N];
+    float*       dst[N];
+    for (int j = 0; j < N; ++j) src[j] = xt + (tile * kTile + j) * ci;
+    for (int p = 0; p < N; ++p) dst[p] = vt + (p * cols + b * tiles + tile) * ci;
+    transform_rows<N, N>(dst, src, ci, [](int p, int j) constexpr { return bt_<K>(p, j); });
+  }
+}
+
+// Ut[p][i][o0, o0 + no) for a block of output channels, from taps [k][kOBlock] gathered per input
+// channel (w's k taps are contiguous, its channels are not)
+template <int K>
+void weight_transform(const Conv1dGeo& g, const float* w, bool flipped, std::int64_t o0, float* ut) {
+  constexpr int      N  = kTile + K - 1;
+  const std::int64_t co = g.co, ci = g.ci, no = std::min(kOBlock, co - o0);
+  float              taps[K][kOBlock];
+  const float*       src[K];
+  for (int j = 0; j < K; ++j) src[j] = taps[j];
+  for (std::int64_t i = 0; i < ci; ++i) {
+    if (flipped)  // w is [ci][co][k] (the adjoint's), read reversed in time
+      for (std::int64_t l = 0; l < no; ++l)
+        for (int j = 0; j < K; ++j) taps[j][l] = w[(i * co + o0 + l) * K + (K - 1 - j)];
+    else
+      for (std::int64_t l = 0; l < no; ++l)
+        for (int j = 0; j < K; ++j) taps[j][l] = w[((o0 + l) * ci + i) * K + j];
+    float* dst[N];
+    for (int p = 0; p < N; ++p) dst[p] = ut + (p * ci + i) * co + o0;
+    transform_rows<N, K>(dst, src, no, [](int p, int j) constexpr { return g_<K>(p, j); });
+  }
+}
+
+template <int K>
+void forward_k(const Conv1dGeo& g, const float* x, const float* w, bool flipped, const float* bias, float* y,
+               const Scratch& s) {
+  constexpr int      N     = kTile + K - 1;
+  const std::int64_t tiles = g.tiles(), cols = g.cols(), co = g.co, ci = g.ci;
+  float*             ut    = s.shared;            // [n][ci][co]
+  float*             vt    = ut + N * ci * co;    // [n][cols][ci]
+  float*             mt    = vt + N * cols * ci;  // [n][cols][co]
+  s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform<K>(g, w, flipped, blk * kOBlock, ut);
+  });
+  s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* xt = s.worker + worker * s.worker_floats;
+    for (std::int64_t b = lo; b < hi; ++b) {
+      transpose_padded(g, x + b * ci * g.ti, xt);
+      input_transform<K>(g, xt, b, vt);
+    }
+  });
+  // Mt_p [cols, co] = Vt_p [cols, ci] Ut_p [ci, co]: one item per (point, block of columns)
+  const std::int64_t blocks = (cols + kColBlock - 1) / kColBlock;
+  s.par.for_range(N * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t p = item / blocks, r0 = item % blocks * kColBlock, nr = std::min(kColBlock, cols - r0);
+      sgemm(false, false, nr, co, ci, 1.0f, vt + (p * cols + r0) * ci, ci, ut + p * ci * co, co, 0.0f,
+            mt + (p * cols + r0) * co, co);
+    }
+  });
+  // y = A^T Mt per tile (+ bias, after the sum as a separate broadcast add would), via yt [t][co]
+  s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* yt = s.worker + worker * s.worker_floats;
+    for (std::int64_t b = lo; b < hi; ++b) {
+      for (std::int64_t tile = 0; tile < tiles; ++tile) {
+        const float* src[N];
+        for (int p = 0; p < N; ++p) src[p] = mt + (p * cols + b * tiles + tile) * co;
+        float* dst[kTile];  // yt has tiles*4 rows: a last partial tile's extra rows are never read
+        for (int i = 0; i < kTile; ++i) dst[i] = yt + (tile * kTile + i) * co;
+        transform_rows<kTile, N>(dst, src, co, [](int i, int p) constexpr { return at_<K>(i, p); });
+      }
+      if (bias != nullptr)
+        for (std::int64_t t = 0; t < g.to; ++t)
+          for (std::int64_t o = 0; o < co; ++o) yt[t * co + o] += bias[o];
+      for (std::int64_t o = 0; o < co; ++o)
+        for (std::int64_t t = 0; t < g.to; ++t) y[(b * co + o) * g.to + t] = yt[t * co + o];
+    }
+  });
+}
+
+template <int K>
+void weight_grad_k(const Conv1dGeo& g, const float* dy, const float* x, float* dw, const Scratch& s) {
+  constexpr int      N     = kTile + K - 1;
+  const std::int64_t tiles = g.tiles(), cols = g.cols(), co = g.co, ci = g.ci;
+  float*             vt    = s.shared;             // [n][cols][ci]
+  float*             dmt   = vt + N * cols * ci;   // [n][cols][co]
+  float*             du    = dmt + N * cols * co;  // [n][co][ci]
+  s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* buf = s.worker + worker * s.worker_floats;
+    for (std::int64_t b = lo; b < hi; ++b) {
+      transpose_padded(g, x + b * ci * g.ti, buf);
+      input_transform<K>(g, buf, b, vt);
+      // dyt [tiles*4][co], zero past to; dMt_p = sum_i A^T[i][p] dyt[tile*4 + i]
+      std::fill(buf + g.to * co, buf + tiles * kTile * co, 0.0f);
+      for (std::int64_t o = 0; o < co; ++o)
+        for (std::int64_t t = 0; t < g.to; ++t) buf[t * co + o] = dy[(b * co + o) * g.to + t];
+      for (std::int64_t tile = 0; tile < tiles; ++tile) {
+        const float* src[kTile];
+        float*       dst[N];
+        for (int i = 0; i < kTile; ++i) src[i] = buf + (tile * kTile + i) * co;
+        for (int p = 0; p < N; ++p) dst[p] = dmt + (p * cols + b * tiles + tile) * co;
+        transform_rows<N, kTile>(dst, src, co, [](int p, int i) constexpr { return at_<K>(i, p); });
+      }
+    }
+  });
+  // dU_p [co, ci] = dMt_p^T [co, cols] Vt_p [cols, ci]: one item per (point, block of rows)
+  const std::int64_t blocks = (co + kRowBlock - 1) / kRowBlock;
+  s.par.for_range(N * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t p = item / blocks, r0 = item % blocks * kRowBlock, nr = std::min(kRowBlock, co - r0);
+      sgemm(true, false, nr, ci, cols, 1.0f, dmt + p * cols * co + r0, co, vt + p * cols * ci, ci, 0.0f,
+            du + (p * co + r0) * ci, ci);
+    }
+  });
+  // dw[o][i][j] = sum_p G[p][j] dU_p[o][i], via tmp [k][ci]
+  s.par.for_range(co, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* tmp = s.worker + worker * s.worker_floats;
+    for (std::int64_t o = lo; o < hi; ++o) {
+      const float* src[N];
+      for (int p = 0; p < N; ++p) src[p] = du + (p * co + o) * ci;
+      float* dst[K];
+      for (int j = 0; j < K; ++j) dst[j] = tmp + j * ci;
+      transform_rows<K, N>(dst, src, ci, [](int j, int p) constexpr { return g_<K>(p, j); });
+      for (std::int64_t i = 0; i < ci; ++i)
+        for (int j = 0; j < K; ++j) dw[(o * ci + i) * K + j] = tmp[j * ci + i];
+    }
+  });
+}
+
+}  // namespace
+
+bool applies(std::int64_t b, std::int64_t to, int k, int stride, int p) {
+  return stride == 1 && (k == 3 || k == 5) && p >= 0 && p <= k - 1 && b * ((to + kTile - 1) / kTile) >= kMinCols;
+}
+
+// Ut + Vt + Mt (forward), Vt + dMt + dU (weight grad): the same total
+std::int64_t forward_shared(const Conv1dGeo& g) { return g.points() * (g.co * g.ci + (g.ci + g.co) * g.cols()); }
+std::int64_t weight_grad_shared(const Conv1dGeo& g) { return forward_shared(g); }
+
+// the largest of: x transposed and padded, y (dy) transposed, dw's [k][ci]
+std::int64_t worker_floats(const Conv1dGeo& g) {
+  const std::int64_t span = g.tiles() * kTile + g.k - 1;
+  return std::max({span * g.ci, span * g.co, g.k * g.ci});
+}
+
+void forward(const Conv1dGeo& g, const float* x, const float* w, bool flipped, const float* bias, float* y,
+             const Scratch& s) {
+  if (g.k == 3) forward_k<3>(g, x, w, flipped, bias, y, s);
+  else forward_k<5>(g, x, w, flipped, bias, y, s);
+}
+
+void weight_grad(const Conv1dGeo& g, const float* dy, const float* x, float* dw, const Scratch& s) {
+  if (g.k == 3) weight_grad_k<3>(g, dy, x, dw, s);
+  else weight_grad_k<5>(g, dy, x, dw, s);
+}
+
+}  // namespace loom::ops::winograd
