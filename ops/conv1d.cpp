@@ -145,7 +145,7 @@ void conv1d_fast(const KernelCtx& c) {
 std::int64_t conv1d_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
   if (const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>())))
-    return winograd::worker_floats(*wg);
+    return winograd::forward_worker_floats(*wg);
   return (w[1] * w[2] + w[0]) * kBatchChunk * n.shape[2];  // cols + Y of one chunk
 }
 std::int64_t conv1d_shared(const graph::Graph& gr, const graph::Node& n) {
@@ -208,7 +208,7 @@ void conv1d_dx_fast(const KernelCtx& c) {
 std::int64_t conv1d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
   if (const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>())))
-    return winograd::worker_floats(*wg);
+    return winograd::forward_worker_floats(*wg);
   return (w[1] * w[2] + w[0]) * kBatchChunk * gr.node(n.inputs[0]).shape[2];
 }
 
@@ -296,7 +296,7 @@ void conv1d_dw_fast(const KernelCtx& c) {
 
 std::int64_t conv1d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[1]).shape, gr.node(n.inputs[0]).shape, n.shape, n.attr<Conv1dAttrs>());
-  if (const auto wg = winograd_forward(g)) return winograd::worker_floats(*wg);
+  if (const auto wg = winograd_forward(g)) return winograd::weight_grad_worker_floats(*wg);
   return dw_block(g) * (dw_step_rows(g) * g.to + g.co);  // cols of one step + dwt
 }
 std::int64_t conv1d_dw_shared(const graph::Graph& gr, const graph::Node& n) {

@@ -141,7 +141,8 @@ void transform_rows(float* const* out, const float* const* in, std::int64_t len,
 // Per batch row, x (or dy) is first transposed to [t][c] in the worker's scratch, and y from
 // [t][c] back to [c][t].
 
-constexpr std::int64_t kColBlock = 256;  // forward GEMM rows (tile columns) per work item
+constexpr std::int64_t kChunkCols = 128;  // forward: tiles per work item (about)
+constexpr std::int64_t kMinItems  = 4;    // forward: work items per call (at least, batch allowing)
 constexpr std::int64_t kRowBlock = 128;  // weight-gradient GEMM rows (output channels) per work item
 constexpr std::int64_t kOBlock   = 16;   // output channels per step of the weight transform
 
@@ -155,16 +156,17 @@ void transpose_padded(const Conv1dGeo& g, const float* xb, float* xt) {
     for (std::int64_t q = q0; q < q1; ++q) xt[q * g.ci + c] = xb[c * g.ti + (q - g.p)];
 }
 
-// Vt rows of batch row b: Vt[p][b*tiles + tile][:] = sum_j B^T[p][j] xt[tile*4 + j][:]
+// One batch row's tiles into columns [col0, col0 + tiles) of vt [n][cols][ci]:
+// Vt[p][col0 + tile][:] = sum_j B^T[p][j] xt[tile*4 + j][:]
 template <int K>
-void input_transform(const Conv1dGeo& g, const float* xt, std::int64_t b, float* vt) {
+void input_transform(const Conv1dGeo& g, const float* xt, std::int64_t col0, std::int64_t cols, float* vt) {
   constexpr int      N     = kTile + K - 1;
-  const std::int64_t tiles = g.tiles(), cols = g.cols(), ci = g.ci;
+  const std::int64_t tiles = g.tiles(), ci = g.ci;
   for (std::int64_t tile = 0; tile < tiles; ++tile) {
     const float* src[N];
     float*       dst[N];
     for (int j = 0; j < N; ++j) src[j] = xt + (tile * kTile + j) * ci;
-    for (int p = 0; p < N; ++p) dst[p] = vt + (p * cols + b * tiles + tile) * ci;
+    for (int p = 0; p < N; ++p) dst[p] = vt + (p * cols + col0 + tile) * ci;
     transform_rows<N, N>(dst, src, ci, [](int p, int j) constexpr { return bt_<K>(p, j); });
   }
 }
@@ -191,49 +193,53 @@ void weight_transform(const Conv1dGeo& g, const float* w, bool flipped, std::int
   }
 }
 
+// Batch rows per work item of the forward: about kChunkCols tiles, and at least kMinItems items
+// (a function of the shapes only)
+std::int64_t chunk_rows(const Conv1dGeo& g) {
+  const std::int64_t by_cols = (kChunkCols + g.tiles() - 1) / g.tiles(), by_items = (g.b + kMinItems - 1) / kMinItems;
+  return std::max<std::int64_t>(1, std::min(by_cols, by_items));
+}
+
+// Two phases: Ut (shared), then per chunk of batch rows, in the worker's scratch and so in cache:
+// transpose + input transform -> n GEMMs Mt_p [tiles, co] = Vt_p [tiles, ci] Ut_p [ci, co] ->
+// output transform + transpose into y.
 template <int K>
 void forward_k(const Conv1dGeo& g, const float* x, const float* w, bool flipped, const float* bias, float* y,
                const Scratch& s) {
   constexpr int      N     = kTile + K - 1;
-  const std::int64_t tiles = g.tiles(), cols = g.cols(), co = g.co, ci = g.ci;
-  float*             ut    = s.shared;            // [n][ci][co]
-  float*             vt    = ut + N * ci * co;    // [n][cols][ci]
-  float*             mt    = vt + N * cols * ci;  // [n][cols][co]
+  const std::int64_t tiles = g.tiles(), co = g.co, ci = g.ci, rows = chunk_rows(g), span = tiles * kTile + g.k - 1;
+  float*             ut    = s.shared;  // [n][ci][co]
   s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
     for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform<K>(g, w, flipped, blk * kOBlock, ut);
   });
-  s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
-    float* xt = s.worker + worker * s.worker_floats;
-    for (std::int64_t b = lo; b < hi; ++b) {
-      transpose_padded(g, x + b * ci * g.ti, xt);
-      input_transform<K>(g, xt, b, vt);
-    }
-  });
-  // Mt_p [cols, co] = Vt_p [cols, ci] Ut_p [ci, co]: one item per (point, block of columns)
-  const std::int64_t blocks = (cols + kColBlock - 1) / kColBlock;
-  s.par.for_range(N * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t item = lo; item < hi; ++item) {
-      const std::int64_t p = item / blocks, r0 = item % blocks * kColBlock, nr = std::min(kColBlock, cols - r0);
-      sgemm(false, false, nr, co, ci, 1.0f, vt + (p * cols + r0) * ci, ci, ut + p * ci * co, co, 0.0f,
-            mt + (p * cols + r0) * co, co);
-    }
-  });
-  // y = A^T Mt per tile (+ bias, after the sum as a separate broadcast add would), via yt [t][co]
-  s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
-    float* yt = s.worker + worker * s.worker_floats;
-    for (std::int64_t b = lo; b < hi; ++b) {
-      for (std::int64_t tile = 0; tile < tiles; ++tile) {
-        const float* src[N];
-        for (int p = 0; p < N; ++p) src[p] = mt + (p * cols + b * tiles + tile) * co;
-        float* dst[kTile];  // yt has tiles*4 rows: a last partial tile's extra rows are never read
-        for (int i = 0; i < kTile; ++i) dst[i] = yt + (tile * kTile + i) * co;
-        transform_rows<kTile, N>(dst, src, co, [](int i, int p) constexpr { return at_<K>(i, p); });
+  s.par.for_range((g.b + rows - 1) / rows, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* buf = s.worker + worker * s.worker_floats;   // xt [span][ci] or yt [tiles*4][co]
+    float* vt  = buf + span * std::max(ci, co);         // [n][cc][ci]
+    for (std::int64_t chunk = lo; chunk < hi; ++chunk) {
+      const std::int64_t b0 = chunk * rows, nb = std::min(rows, g.b - b0), cc = nb * tiles;
+      float*             mt = vt + N * cc * ci;  // [n][cc][co]
+      for (std::int64_t j = 0; j < nb; ++j) {
+        transpose_padded(g, x + (b0 + j) * ci * g.ti, buf);
+        input_transform<K>(g, buf, j * tiles, cc, vt);
       }
-      if (bias != nullptr)
-        for (std::int64_t t = 0; t < g.to; ++t)
-          for (std::int64_t o = 0; o < co; ++o) yt[t * co + o] += bias[o];
-      for (std::int64_t o = 0; o < co; ++o)
-        for (std::int64_t t = 0; t < g.to; ++t) y[(b * co + o) * g.to + t] = yt[t * co + o];
+      for (int p = 0; p < N; ++p)
+        sgemm(false, false, cc, co, ci, 1.0f, vt + p * cc * ci, ci, ut + p * ci * co, co, 0.0f, mt + p * cc * co, co);
+      // y = A^T Mt per tile (+ bias, after the sum as a separate broadcast add would), via yt [t][co]
+      for (std::int64_t j = 0; j < nb; ++j) {
+        for (std::int64_t tile = 0; tile < tiles; ++tile) {
+          const float* src[N];
+          for (int p = 0; p < N; ++p) src[p] = mt + (p * cc + j * tiles + tile) * co;
+          float* dst[kTile];  // yt has tiles*4 rows: a last partial tile's extra rows are never read
+          for (int i = 0; i < kTile; ++i) dst[i] = buf + (tile * kTile + i) * co;
+          transform_rows<kTile, N>(dst, src, co, [](int i, int p) constexpr { return at_<K>(i, p); });
+        }
+        if (bias != nullptr)
+          for (std::int64_t t = 0; t < g.to; ++t)
+            for (std::int64_t o = 0; o < co; ++o) buf[t * co + o] += bias[o];
+        float* yb = y + (b0 + j) * co * g.to;
+        for (std::int64_t o = 0; o < co; ++o)
+          for (std::int64_t t = 0; t < g.to; ++t) yb[o * g.to + t] = buf[t * co + o];
+      }
     }
   });
 }
@@ -249,7 +255,7 @@ void weight_grad_k(const Conv1dGeo& g, const float* dy, const float* x, float* d
     float* buf = s.worker + worker * s.worker_floats;
     for (std::int64_t b = lo; b < hi; ++b) {
       transpose_padded(g, x + b * ci * g.ti, buf);
-      input_transform<K>(g, buf, b, vt);
+      input_transform<K>(g, buf, b * tiles, cols, vt);
       // dyt [tiles*4][co], zero past to; dMt_p = sum_i A^T[i][p] dyt[tile*4 + i]
       std::fill(buf + g.to * co, buf + tiles * kTile * co, 0.0f);
       for (std::int64_t o = 0; o < co; ++o)
@@ -293,12 +299,15 @@ bool applies(std::int64_t b, std::int64_t to, int k, int stride, int p) {
   return stride == 1 && (k == 3 || k == 5) && p >= 0 && p <= k - 1 && b * ((to + kTile - 1) / kTile) >= kMinCols;
 }
 
-// Ut + Vt + Mt (forward), Vt + dMt + dU (weight grad): the same total
-std::int64_t forward_shared(const Conv1dGeo& g) { return g.points() * (g.co * g.ci + (g.ci + g.co) * g.cols()); }
-std::int64_t weight_grad_shared(const Conv1dGeo& g) { return forward_shared(g); }
-
-// the largest of: x transposed and padded, y (dy) transposed, dw's [k][ci]
-std::int64_t worker_floats(const Conv1dGeo& g) {
+// forward: Ut shared; per worker the transposed row and one chunk's Vt and Mt.
+// weight grad: Vt + dMt + dU shared; per worker the transposed rows and dw's [k][ci].
+std::int64_t forward_shared(const Conv1dGeo& g) { return g.points() * g.co * g.ci; }
+std::int64_t forward_worker_floats(const Conv1dGeo& g) {
+  const std::int64_t span = g.tiles() * kTile + g.k - 1, cc = chunk_rows(g) * g.tiles();
+  return span * std::max(g.ci, g.co) + g.points() * cc * (g.ci + g.co);
+}
+std::int64_t weight_grad_shared(const Conv1dGeo& g) { return g.points() * (g.co * g.ci + (g.ci + g.co) * g.cols()); }
+std::int64_t weight_grad_worker_floats(const Conv1dGeo& g) {
   const std::int64_t span = g.tiles() * kTile + g.k - 1;
   return std::max({span * g.ci, span * g.co, g.k * g.ci});
 }

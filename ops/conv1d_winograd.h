@@ -53,8 +53,9 @@ bool applies(std::int64_t b, std::int64_t to, int k, int stride, int p);
 
 // Floats of scratch each pass needs: shared by the node's workers, and per worker (one padded row).
 std::int64_t forward_shared(const Conv1dGeo& g);
+std::int64_t forward_worker_floats(const Conv1dGeo& g);
 std::int64_t weight_grad_shared(const Conv1dGeo& g);
-std::int64_t worker_floats(const Conv1dGeo& g);
+std::int64_t weight_grad_worker_floats(const Conv1dGeo& g);
 
 // the kernel context's scratch (graph::KernelCtx): worker w's floats start at worker + w * worker_floats
 struct Scratch {
