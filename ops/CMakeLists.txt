@@ -1,6 +1,6 @@
 add_library(loom_ops STATIC op_table.cpp binary.cpp broadcast.cpp matmul.cpp conv1d.cpp conv1d_winograd.cpp group_norm.cpp
             mish.cpp activation.cpp gemm.cpp shape_ops.cpp embedding.cpp loss.cpp autodiff_ops.cpp
-            conv2d.cpp conv2d_dnnl.cpp pool2d.cpp spatial_softmax.cpp
+            conv2d.cpp conv2d_dnnl.cpp conv2d_winograd.cpp pool2d.cpp spatial_softmax.cpp
             layer_norm.cpp softmax.cpp dropout.cpp attention.cpp)
 target_link_libraries(loom_ops PUBLIC loom_graph loom_common Eigen3::Eigen PRIVATE Xsmm::xsmm OpenBLAS::openblas DNNL::dnnl gomp loom_warnings)
 # oneDNN's direct kernels for conv2d (ops/conv2d_dnnl.h); OFF keeps every convolution on im2col + GEMM

@@ -1,10 +1,12 @@
 #include "ops/conv2d.h"
 
 #include <cmath>
+#include <optional>
 #include <vector>
 
 #include "ops/binary.h"
 #include "ops/conv2d_dnnl.h"
+#include "ops/conv2d_winograd.h"
 #include "ops/gemm.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
@@ -40,6 +42,19 @@ bool pointwise(const Geo& g) { return g.kh == 1 && g.kw == 1 && g.s == 1 && g.p 
 // turns them off (CMake LOOM_DNNL_CONV=OFF); a 1x1 convolution is a GEMM on the image here
 bool use_dnnl(const Geo& g) { return LOOM_DNNL_CONV && g.kh * g.kw > 1; }
 dnnl_conv::ConvGeometry dnnl_geo(const Geo& g) { return {g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.kh, g.kw, g.s, g.s, g.p, g.p}; }
+
+// The Winograd F(2x2, 3x3) kernels' view of each pass (ops/conv2d_winograd.h), when they serve it:
+// conv2d as is; conv2d_dx as the forward of dy with the weights rotated, padding 2 - p; conv2d_dw
+// as the weight gradient of x -> y. They take stride-1 3x3 convolutions ahead of oneDNN.
+std::optional<winograd2d::Conv2dGeo> winograd_forward(const Geo& g) {
+  if (!winograd2d::applies(g.b, g.ho, g.wo, g.kh, g.kw, g.s, g.p)) return std::nullopt;
+  return winograd2d::Conv2dGeo{g.b, g.ci, g.h, g.w, g.co, g.ho, g.wo, g.p};
+}
+std::optional<winograd2d::Conv2dGeo> winograd_adjoint(const Geo& g) {
+  if (!winograd2d::applies(g.b, g.h, g.w, g.kh, g.kw, g.s, 2 - g.p)) return std::nullopt;
+  return winograd2d::Conv2dGeo{g.b, g.co, g.ho, g.wo, g.ci, g.h, g.w, 2 - g.p};
+}
+winograd::Scratch winograd_scratch(const KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
 
 // the output columns ow whose input column iw = ow*s - p + j lies inside [0, W): [lo, hi)
 struct Span {
@@ -130,6 +145,7 @@ void conv2d_ref(const KernelCtx& c) {
 // NCHW (with nb = 1 the GEMM writes y_b directly, and a pointwise conv skips im2col)
 void conv2d_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), false, c.out, winograd_scratch(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::forward, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
@@ -159,12 +175,14 @@ Geo conv2d_geo(const graph::Graph& gr, const graph::Node& n) {
 }
 std::int64_t conv2d_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_geo(gr, n);
+  if (const auto wg = winograd_forward(g)) return winograd2d::forward_worker_floats(*wg);
   if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::forward, dnnl_geo(g));
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
 }
 std::int64_t conv2d_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_geo(gr, n);
+  if (const auto wg = winograd_forward(g)) return winograd2d::forward_shared(*wg);
   return use_dnnl(g) ? dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::forward, dnnl_geo(g)) : 0;
 }
 
@@ -201,6 +219,7 @@ void conv2d_dx_ref(const KernelCtx& c) {
 // per chunk: dy gathered to [Co, nb*Ho*Wo] (in place for nb = 1), cols = W^T dy, col2im per image
 void conv2d_dx_fast(const KernelCtx& c) {
   const Geo          g  = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
+  if (const auto wg = winograd_adjoint(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), true, c.out, winograd_scratch(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_data, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
@@ -236,12 +255,14 @@ Geo conv2d_dx_geo(const graph::Graph& gr, const graph::Node& n) {
 }
 std::int64_t conv2d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_dx_geo(gr, n);
+  if (const auto wg = winograd_adjoint(g)) return winograd2d::forward_worker_floats(*wg);
   if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::backward_data, dnnl_geo(g));
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
 }
 std::int64_t conv2d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_dx_geo(gr, n);
+  if (const auto wg = winograd_adjoint(g)) return winograd2d::forward_shared(*wg);
   return use_dnnl(g) ? dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::backward_data, dnnl_geo(g)) : 0;
 }
 
@@ -287,6 +308,7 @@ std::int64_t dw_step_images(const Geo& g) { return std::clamp<std::int64_t>(kDwI
 // element, steps summed in order -- and finally dw[:, block] = dwt^T
 void conv2d_dw_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv2dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd2d::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd_scratch(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_weights, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t hw = g.hw(), cik = g.cik(), blk_w = dw_block(g), step = dw_step_images(g);
   float*             dyt = c.shared;
@@ -323,11 +345,13 @@ Geo conv2d_dw_geo(const graph::Graph& gr, const graph::Node& n) {
 }
 std::int64_t conv2d_dw_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_dw_geo(gr, n);
+  if (const auto wg = winograd_forward(g)) return winograd2d::weight_grad_worker_floats(*wg);
   if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::backward_weights, dnnl_geo(g));
   return dw_block(g) * (dw_step_images(g) * g.hw() + g.co);
 }
 std::int64_t conv2d_dw_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_dw_geo(gr, n);
+  if (const auto wg = winograd_forward(g)) return winograd2d::weight_grad_shared(*wg);
   if (use_dnnl(g)) return dnnl_conv::shared_scratch_floats(dnnl_conv::Pass::backward_weights, dnnl_geo(g));
   return gr.node(n.inputs[0]).shape.numel();  // dyt [B*Ho*Wo, Co]
 }

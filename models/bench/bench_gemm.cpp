@@ -95,6 +95,11 @@ int main(int argc, char** argv) {
       {"wino_dw_l1 64x64x256 (A^T)", true, false, 64, 64, 256},
       {"wino_dw_l3 256x256x64 (A^T)", true, false, 256, 256, 64},
       {"wino_dw_l1 as NN 64x64x256", false, false, 64, 64, 256},
+      // F(2x2, 3x3) weight gradients of the ResNet's layers at B = 64 (84x84 input)
+      {"wino2d_dw_layer1 64x64x7744 (A^T)", true, false, 64, 64, 7744},
+      {"wino2d_dw_layer3 256x256x576 (A^T)", true, false, 256, 256, 576},
+      {"wino2d_dw_layer4 128x512x256 (A^T)", true, false, 128, 512, 256},
+      {"wino2d_dw_layer4 as NN 128x512x256", false, false, 128, 512, 256},
       {"wino_dw_l3 as NN 256x256x64", false, false, 256, 256, 64},
       // batch 1 (sampling): one sample's time steps are the GEMM's columns
       {"b1_small_fwd_l1 64x16x320", false, false, 64, 16, 320},

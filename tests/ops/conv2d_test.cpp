@@ -2,6 +2,7 @@
 // PyTorch goldens (tests/golden/vision_ops.json), shape errors.
 #include <gtest/gtest.h>
 
+#include "ops/conv2d_winograd.h"
 #include "ops/ops.h"
 #include "tests/ops/golden.h"
 #include "tests/ops/op_harness.h"
@@ -22,6 +23,36 @@ TEST(Conv2d, FastMatchesRefGradientsAndSplits) {
     check_all({.inputs = {{{2, 3, 9, 8}}, {{4, 3, k, k}}},
                .build  = [=](const std::vector<Tensor>& x) { return ops::conv2d(x[0], x[1], s, p); }});
   }
+}
+
+// Stride-1 3x3 convolutions over at least winograd2d::kMinCols tiles of 2x2 outputs take the
+// Winograd F(2x2, 3x3) kernels (ops/conv2d_winograd.h) in all three passes: every padding 0..2,
+// odd output sizes (partial tiles in both directions), channel counts off multiples of 8 (the
+// transforms' vector tails), the ResNet's 3x3 layer at 3x3 outputs.
+TEST(Conv2d, WinogradMatchesRefAndSplits) {
+  struct Geo {
+    std::int64_t b, ci, h, w, co;
+    int          p;
+  };
+  for (const Geo& c : {Geo{2, 3, 9, 8, 4, 1}, Geo{3, 10, 7, 9, 12, 0}, Geo{2, 9, 6, 5, 17, 2}, Geo{16, 20, 3, 3, 9, 1},
+                       Geo{4, 16, 11, 11, 8, 1}}) {
+    SCOPED_TRACE(testing::Message() << "b " << c.b << " ci " << c.ci << " " << c.h << "x" << c.w << " co " << c.co << " p " << c.p);
+    const std::int64_t ho = c.h + 2 * c.p - 2, wo = c.w + 2 * c.p - 2;
+    ASSERT_TRUE(ops::winograd2d::applies(c.b, ho, wo, 3, 3, 1, c.p));          // forward and weight gradient
+    ASSERT_TRUE(ops::winograd2d::applies(c.b, c.h, c.w, 3, 3, 1, 2 - c.p));    // conv2d_dx
+    const OpCase oc{.inputs   = {{{c.b, c.ci, c.h, c.w}}, {{c.co, c.ci, 3, 3}}},
+                    .build    = [=](const std::vector<Tensor>& x) { return ops::conv2d(x[0], x[1], 1, c.p); },
+                    .fast_tol = 1e-5f};
+    check_fast_matches_ref(oc);
+    check_split_invariance(oc);
+  }
+}
+
+// at the ResNet's widths (layer3: 256 channels, 6x6)
+TEST(Conv2d, WinogradAtResnetWidthsMatchesRef) {
+  check_fast_matches_ref({.inputs   = {{{2, 256, 6, 6}}, {{256, 256, 3, 3}}},
+                          .build    = [](const std::vector<Tensor>& x) { return ops::conv2d(x[0], x[1], 1, 1); },
+                          .fast_tol = 1e-5f});
 }
 
 TEST(Conv2d, NonSquareKernelAndUnpaddedEdges) {  // KH != KW, and windows that skip the last columns
