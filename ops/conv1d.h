@@ -5,7 +5,7 @@
 // ConvTranspose1d is conv1d_dx with the transposed conv's weight [Ci, Co, K] read as [Co', Ci', K]:
 // PyTorch's layout for it is exactly the adjoint's, so no weight shuffle is needed.
 //
-// Fast kernels. Stride 1, k = 3 or 5, at least 64 tiles of 4 outputs in the batch (training and
+// Fast kernels. Stride 1, k = 3 or 5, at least 16 tiles of 4 outputs in the batch (training and
 // batched sampling): Winograd F(4, k) for all three passes (conv1d_winograd.h; 2.5x fewer flops
 // for k = 5). Otherwise (batch-1 sampling, stride 2, other k): im2col + GEMM (ops/gemm.h), work
 // items fixed so bits do not depend on threads:

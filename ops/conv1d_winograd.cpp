@@ -20,7 +20,6 @@ namespace {
 
 constexpr std::int64_t kChunkCols = 128;  // forward: tiles per work item (about)
 constexpr std::int64_t kMinItems  = 4;    // forward: work items per call (at least, batch allowing)
-constexpr std::int64_t kRowBlock = 128;  // weight-gradient GEMM rows (output channels) per work item
 constexpr std::int64_t kOBlock   = 16;   // output channels per step of the weight transform
 
 // xt [tiles*4 + k - 1][ci] = x[b] transposed, zero where the padded window leaves [0, ti)
@@ -146,15 +145,7 @@ void weight_grad_k(const Conv1dGeo& g, const float* dy, const float* x, float* d
       }
     }
   });
-  // dU_p [co, ci] = dMt_p^T [co, cols] Vt_p [cols, ci]: one item per (point, block of rows)
-  const std::int64_t blocks = (co + kRowBlock - 1) / kRowBlock;
-  s.par.for_range(N * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t item = lo; item < hi; ++item) {
-      const std::int64_t p = item / blocks, r0 = item % blocks * kRowBlock, nr = std::min(kRowBlock, co - r0);
-      sgemm(true, false, nr, ci, cols, 1.0f, dmt + p * cols * co + r0, co, vt + p * cols * ci, ci, 0.0f,
-            du + (p * co + r0) * ci, ci);
-    }
-  });
+  point_weight_grads(N, co, ci, cols, dmt, vt, du, s.par);  // dU_p = dMt_p^T Vt_p
   // dw[o][i][j] = sum_p G[p][j] dU_p[o][i], via tmp [k][ci]
   s.par.for_range(co, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* tmp = s.worker + worker * s.worker_floats;

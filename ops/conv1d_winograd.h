@@ -44,8 +44,9 @@ struct Conv1dGeo {
 };
 
 // Whether the Winograd kernels serve this convolution: stride 1, k = 3 or 5, padding at most
-// k - 1, and at least kMinCols tiles in the batch. Below that (batch-1..3 sampling) each call's
-// weight transform (n/k the size of w) is not paid back by the flops saved. 16 rather than 64:
+// k - 1, and at least kMinCols tiles in the batch. Below that (sampling at small batches: 1-3
+// rows of 16 positions, 1-15 of 4) each call's weight transform (n/k the size of w) is not paid
+// back by the flops saved. 16 rather than 64:
 // DDPM sampling at batch 16 and 56 ran faster with 16, batch 4 the same within this host's noise
 // (docs/results.md, "Tenth session").
 constexpr std::int64_t kMinCols = 16;

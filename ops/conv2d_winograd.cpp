@@ -24,7 +24,6 @@ constexpr float bt(int p, int j) { return winograd::bt_<M, K>(p, j); }
 
 constexpr std::int64_t kChunkCols = 128;  // forward: tiles per work item (about)
 constexpr std::int64_t kMinItems  = 4;    // forward: work items per call (at least, batch allowing)
-constexpr std::int64_t kRowBlock  = 128;  // weight gradient: GEMM rows (output channels) per item
 constexpr std::int64_t kOBlock    = 16;   // weight transform: output channels per step
 
 std::int64_t span_h(const Conv2dGeo& g) { return 2 * g.th() + 2; }
@@ -202,15 +201,7 @@ void weight_grad(const Conv2dGeo& g, const float* dy, const float* x, float* dw,
         }
     }
   });
-  // dU_pq [co, ci] = dMt_pq^T [co, cols] Vt_pq [cols, ci]: one item per (point, block of rows)
-  const std::int64_t blocks = (co + kRowBlock - 1) / kRowBlock;
-  s.par.for_range(P * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t item = lo; item < hi; ++item) {
-      const std::int64_t pq = item / blocks, r0 = item % blocks * kRowBlock, nr = std::min(kRowBlock, co - r0);
-      sgemm(true, false, nr, ci, cols, 1.0f, dmt + pq * cols * co + r0, co, vt + pq * cols * ci, ci, 0.0f,
-            du + (pq * co + r0) * ci, ci);
-    }
-  });
+  winograd::point_weight_grads(P, co, ci, cols, dmt, vt, du, s.par);  // dU_pq = dMt_pq^T Vt_pq
   // dw[o][i][r][c] = (G^T dU G)[r][c], via t [4][3][ci] and tmp [9][ci]
   s.par.for_range(co, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* t   = s.worker + worker * s.worker_floats;

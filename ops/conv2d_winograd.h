@@ -35,7 +35,8 @@ struct Conv2dGeo {
   std::int64_t cols() const { return b * tiles(); }
 };
 
-// stride 1, 3x3, padding 0..2, at least kMinCols tiles in the batch
+// stride 1, 3x3, padding 0..2, at least kMinCols tiles in the batch (conv1d_winograd.h's
+// threshold, not measured separately in 2-D: the image model's batches are far above it)
 constexpr std::int64_t kMinCols = 16;
 bool applies(std::int64_t b, std::int64_t ho, std::int64_t wo, std::int64_t kh, std::int64_t kw, int stride, int p);
 

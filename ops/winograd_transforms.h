@@ -11,10 +11,14 @@
 // their zeros and ones into the loops.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
 #include <type_traits>
 #include <utility>
+
+#include "graph/parallel.h"
+#include "ops/gemm.h"
 
 // The 32-byte vectors (v8, below) never cross a non-inlined call, so GCC's note on their ABI
 // (debug builds without -mavx) does not apply.
@@ -114,7 +118,7 @@ inline T dot_row(const T* x, Coef coef) {
 
 using v8 = float __attribute__((vector_size(32)));  // GCC vector extension: AVX where the build has it
 inline v8   load8(const float* p) { v8 v; std::memcpy(&v, p, sizeof v); return v; }
-inline void store8(float* p, v8 v) { std::memcpy(p, &v, sizeof v); }
+inline void store8(float* p, const v8& v) { std::memcpy(p, &v, sizeof v); }
 
 // out[r][e] = sum_j coef(r, j) in[j][e] for e < len: R rows from C rows by a constant matrix, 8
 // elements at a time, then one at a time. Each element's bits depend only on its own inputs.
@@ -131,6 +135,22 @@ void transform_rows(float* const* out, const float* const* in, std::int64_t len,
     unroll<C>([&](auto j) { x[j.value] = in[j.value][e]; });
     unroll<R>([&](auto r) { out[r.value][e] = dot_row<decltype(r)::value, C>(x, coef); });
   }
+}
+
+// The weight gradients' point products: dU_p [co, ci] = dMt_p^T [co, cols] Vt_p [cols, ci] for
+// every point p of dmt [points][cols][co] and vt [points][cols][ci], into du [points][co][ci];
+// one work item per (point, block of 128 rows), each over all columns: one writer per element.
+inline void point_weight_grads(int points, std::int64_t co, std::int64_t ci, std::int64_t cols, const float* dmt,
+                               const float* vt, float* du, const graph::Parallel& par) {
+  constexpr std::int64_t kRowBlock = 128;
+  const std::int64_t     blocks    = (co + kRowBlock - 1) / kRowBlock;
+  par.for_range(points * blocks, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t p = item / blocks, r0 = item % blocks * kRowBlock, nr = std::min(kRowBlock, co - r0);
+      sgemm(true, false, nr, ci, cols, 1.0f, dmt + p * cols * co + r0, co, vt + p * cols * ci, ci, 0.0f,
+            du + (p * co + r0) * ci, ci);
+    }
+  });
 }
 
 }  // namespace loom::ops::winograd
