@@ -44,7 +44,6 @@ std::optional<winograd::Conv1dGeo> winograd_adjoint(const Geo& g) {
   if (!winograd::applies(g.b, g.ti, static_cast<int>(g.k), g.s, p)) return std::nullopt;
   return winograd::Conv1dGeo{g.b, g.co, g.to, g.ci, g.ti, static_cast<int>(g.k), p};
 }
-winograd::Scratch winograd_scratch(const KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
 
 // cols [Ci*K, To] of one batch row x_b [Ci, Ti], written with row stride ld (the columns of
 // several batch rows sit side by side); zero where the window leaves the input
@@ -120,7 +119,7 @@ void conv1d_fast(const KernelCtx& c) {
   const std::int64_t cik = g.ci * g.k, nco = co_blocks(g), co_per = (g.co + nco - 1) / nco;
   const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
   const float*       bias  = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
-  if (const auto wg = winograd_forward(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), false, bias, c.out, winograd_scratch(c));
+  if (const auto wg = winograd_forward(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), false, bias, c.out, winograd::Scratch::of(c));
   c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
@@ -184,7 +183,7 @@ void conv1d_dx_ref(const KernelCtx& c) {
 void conv1d_dx_fast(const KernelCtx& c) {
   const Geo          g   = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
   const std::int64_t cik = g.ci * g.k;
-  if (const auto wg = winograd_adjoint(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), true, nullptr, c.out, winograd_scratch(c));
+  if (const auto wg = winograd_adjoint(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), true, nullptr, c.out, winograd::Scratch::of(c));
   c.par.for_range((g.b + kBatchChunk - 1) / kBatchChunk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* dyg = col + cik * kBatchChunk * g.to;         // [Co, chunk*To]
@@ -255,7 +254,7 @@ std::int64_t dw_step_rows(const Geo& g) { return std::clamp<std::int64_t>(kDwInn
 // writer per element; finally dw[:, block] = dwt^T.
 void conv1d_dw_fast(const KernelCtx& c) {
   const Geo          g   = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv1dAttrs>());
-  if (const auto wg = winograd_forward(g)) return winograd::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd_scratch(c));
+  if (const auto wg = winograd_forward(g)) return winograd::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd::Scratch::of(c));
   const std::int64_t cik = g.ci * g.k, blk_w = dw_block(g), step = dw_step_rows(g);
   float*             dyt = c.shared;
   c.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int) {

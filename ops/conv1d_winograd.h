@@ -27,6 +27,7 @@
 
 #include <cstdint>
 
+#include "graph/graph.h"
 #include "graph/parallel.h"
 
 namespace loom::ops::winograd {
@@ -64,6 +65,7 @@ struct Scratch {
   float*                 worker;
   std::int64_t           worker_floats;
   const graph::Parallel& par;
+  static Scratch of(const graph::KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
 };
 
 // y [b, co, to] = conv(x [b, ci, ti], w) (+ bias [co]). w is [co, ci, k] (flipped = false), or

@@ -54,7 +54,6 @@ std::optional<winograd2d::Conv2dGeo> winograd_adjoint(const Geo& g) {
   if (!winograd2d::applies(g.b, g.h, g.w, g.kh, g.kw, g.s, 2 - g.p)) return std::nullopt;
   return winograd2d::Conv2dGeo{g.b, g.co, g.ho, g.wo, g.ci, g.h, g.w, 2 - g.p};
 }
-winograd::Scratch winograd_scratch(const KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
 
 // the output columns ow whose input column iw = ow*s - p + j lies inside [0, W): [lo, hi)
 struct Span {
@@ -145,7 +144,7 @@ void conv2d_ref(const KernelCtx& c) {
 // NCHW (with nb = 1 the GEMM writes y_b directly, and a pointwise conv skips im2col)
 void conv2d_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 0), out_shape(c), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
-  if (const auto wg = winograd_forward(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), false, c.out, winograd_scratch(c));
+  if (const auto wg = winograd_forward(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), false, c.out, winograd::Scratch::of(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::forward, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
@@ -219,7 +218,7 @@ void conv2d_dx_ref(const KernelCtx& c) {
 // per chunk: dy gathered to [Co, nb*Ho*Wo] (in place for nb = 1), cols = W^T dy, col2im per image
 void conv2d_dx_fast(const KernelCtx& c) {
   const Geo          g  = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv2dAttrs>());
-  if (const auto wg = winograd_adjoint(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), true, c.out, winograd_scratch(c));
+  if (const auto wg = winograd_adjoint(g)) return winograd2d::forward(*wg, in(c, 0), in(c, 1), true, c.out, winograd::Scratch::of(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_data, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t nb = chunk_images(g), hw = g.hw(), cik = g.cik(), img = g.ci * g.h * g.w;
   const float*       W  = in(c, 1);  // [Co, cik]
@@ -308,7 +307,7 @@ std::int64_t dw_step_images(const Geo& g) { return std::clamp<std::int64_t>(kDwI
 // element, steps summed in order -- and finally dw[:, block] = dwt^T
 void conv2d_dw_fast(const KernelCtx& c) {
   const Geo          g  = geo(in_shape(c, 1), in_shape(c, 0), out_shape(c), c.node.attr<Conv2dAttrs>());
-  if (const auto wg = winograd_forward(g)) return winograd2d::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd_scratch(c));
+  if (const auto wg = winograd_forward(g)) return winograd2d::weight_grad(*wg, in(c, 0), in(c, 1), c.out, winograd::Scratch::of(c));
   if (use_dnnl(g)) return dnnl_conv::run(dnnl_conv::Pass::backward_weights, dnnl_geo(g), in(c, 0), in(c, 1), c.out, c);
   const std::int64_t hw = g.hw(), cik = g.cik(), blk_w = dw_block(g), step = dw_step_images(g);
   float*             dyt = c.shared;

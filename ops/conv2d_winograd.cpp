@@ -72,9 +72,12 @@ void weight_transform(const Conv2dGeo& g, const float* w, bool flipped, std::int
   const std::int64_t co = g.co, ci = g.ci, no = std::min(kOBlock, co - o0);
   float              taps[9][kOBlock], t[N * K][kOBlock];
   for (std::int64_t i = 0; i < ci; ++i) {
-    for (std::int64_t l = 0; l < no; ++l)
-      for (int e = 0; e < 9; ++e)  // flipped: w is [ci][co][3][3] (the adjoint's), rotated by 180 degrees
-        taps[e][l] = flipped ? w[(i * co + o0 + l) * 9 + (8 - e)] : w[((o0 + l) * ci + i) * 9 + e];
+    if (flipped)  // w is [ci][co][3][3] (the adjoint's), rotated by 180 degrees
+      for (std::int64_t l = 0; l < no; ++l)
+        for (int e = 0; e < 9; ++e) taps[e][l] = w[(i * co + o0 + l) * 9 + (8 - e)];
+    else
+      for (std::int64_t l = 0; l < no; ++l)
+        for (int e = 0; e < 9; ++e) taps[e][l] = w[((o0 + l) * ci + i) * 9 + e];
     for (int c = 0; c < K; ++c) {  // t[p][c] = sum_r G[p][r] w[r][c]
       const float* in[K];
       float*       out[N];
@@ -114,7 +117,7 @@ std::int64_t forward_worker_floats(const Conv2dGeo& g) {
 }
 std::int64_t weight_grad_shared(const Conv2dGeo& g) { return P * (g.co * g.ci + (g.ci + g.co) * g.cols()); }
 std::int64_t weight_grad_worker_floats(const Conv2dGeo& g) {
-  return std::max(image_floats(g), 4 * g.th() * g.tw() * g.co) + P * std::max(g.ci, g.co) + 21 * g.ci;
+  return image_floats(g) + P * std::max(g.ci, g.co) + 21 * g.ci;
 }
 
 void forward(const Conv2dGeo& g, const float* x, const float* w, bool flipped, float* y, const Scratch& s) {
@@ -171,7 +174,7 @@ void weight_grad(const Conv2dGeo& g, const float* dy, const float* x, float* dw,
   float*             du  = dmt + P * cols * co;  // [16][co][ci]
   s.par.for_range(g.b, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* buf = s.worker + worker * s.worker_floats;                      // xt, then dyt
-    float* tmp = buf + std::max(image_floats(g), 4 * g.th() * g.tw() * co);  // [16][max(ci, co)]
+    float* tmp = buf + image_floats(g);                 // [16][max(ci, co)]
     for (std::int64_t b = lo; b < hi; ++b) {
       transpose_padded(g, x + b * ci * g.h * g.w, buf);
       input_transform(g, buf, b * tiles, cols, vt, tmp);
