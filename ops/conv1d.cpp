@@ -111,6 +111,51 @@ std::int64_t co_blocks(const Geo& g) {
   return std::min<std::int64_t>((kMinItems + chunks - 1) / chunks, std::max<std::int64_t>(1, g.co / 16));
 }
 
+// Below kDotMaxCols output positions (batch rows x To: sampling at batch 1..3) the convolution runs
+// as dot products of W's rows with the input windows (ops::dots_nt): W [Co, Ci*K] is already
+// contiguous along (ci, kk), so nothing packs it, and it streams once per call, which is what a
+// batch-1 denoising step costs (1.3 MB in 62 us vs 143 us through im2col + libxsmm for the 256-
+// channel layers at To = 4, models/bench/bench_dots.cpp). 64 keeps the im2col GEMM from batch 4
+// (To = 16) and wherever Winograd does not serve.
+constexpr std::int64_t kDotMaxCols = 64;
+constexpr std::int64_t kDotRows    = 24;  // output channels per work item: whole 3 x 4 tiles
+bool conv1d_as_dots(const Geo& g) { return g.b * g.to < kDotMaxCols; }
+
+// the windows of one batch row x_b [Ci, Ti], transposed: win [To, Ci*K], win[t][ci*K + kk] =
+// x_b[ci][t*s - p + kk], zero outside the input
+void windows(float* win, const float* xb, const Geo& g) {
+  const std::int64_t cik = g.ci * g.k;
+  for (std::int64_t t = 0; t < g.to; ++t) {
+    float*             row = win + t * cik;
+    const std::int64_t t0  = t * g.s - g.p;
+    const std::int64_t k0 = std::max<std::int64_t>(0, -t0), k1 = std::min<std::int64_t>(g.k, g.ti - t0);
+    if (k0 == 0 && k1 == g.k) {  // inside: K floats per channel
+      for (std::int64_t ci = 0; ci < g.ci; ++ci) std::copy_n(xb + ci * g.ti + t0, g.k, row + ci * g.k);
+      continue;
+    }
+    for (std::int64_t ci = 0; ci < g.ci; ++ci)
+      for (std::int64_t kk = 0; kk < g.k; ++kk) row[ci * g.k + kk] = kk >= k0 && kk < k1 ? xb[ci * g.ti + t0 + kk] : 0.0f;
+  }
+}
+
+// The windows of every batch row once (shared scratch [B, To, Ci*K], on the calling thread: a
+// few microseconds), then items of kDotRows output channels of one batch row.
+void conv1d_dots(const KernelCtx& c, const Geo& g) {
+  const std::int64_t cik = g.ci * g.k, nblk = (g.co + kDotRows - 1) / kDotRows;
+  const float*       bias = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
+  for (std::int64_t b = 0; b < g.b; ++b) windows(c.shared + b * g.to * cik, in(c, 0) + b * g.ci * g.ti, g);
+  c.par.for_range(g.b * nblk, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t b = item / nblk, co0 = item % nblk * kDotRows, rows = std::min(kDotRows, g.co - co0);
+      float*             y = c.out + (b * g.co + co0) * g.to;  // [rows, To]
+      dots_nt(rows, g.to, cik, in(c, 1) + co0 * cik, cik, c.shared + b * g.to * cik, cik, y, g.to, 1);
+      if (bias != nullptr)
+        for (std::int64_t r = 0; r < rows; ++r)
+          for (std::int64_t t = 0; t < g.to; ++t) y[r * g.to + t] += bias[co0 + r];
+    }
+  });
+}
+
 // one GEMM per chunk of kBatchChunk batch rows (and block of output channels):
 // Y [co rows, nb*To] = W [co rows, Ci*K] cols [Ci*K, nb*To], so W is packed once per chunk rather
 // than once per row, then Y is scattered to [B, Co, To]
@@ -120,6 +165,7 @@ void conv1d_fast(const KernelCtx& c) {
   const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
   const float*       bias  = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
   if (const auto wg = winograd_forward(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), false, bias, c.out, winograd::Scratch::of(c));
+  if (conv1d_as_dots(g)) return conv1d_dots(c, g);
   c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
@@ -145,11 +191,13 @@ std::int64_t conv1d_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
   if (const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>())))
     return winograd::forward_worker_floats(*wg);
+  if (conv1d_as_dots(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>()))) return 0;
   return (w[1] * w[2] + w[0]) * kBatchChunk * n.shape[2];  // cols + Y of one chunk
 }
 std::int64_t conv1d_shared(const graph::Graph& gr, const graph::Node& n) {
-  const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
-  return wg ? winograd::forward_shared(*wg) : 0;
+  const Geo g = geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd::forward_shared(*wg);
+  return conv1d_as_dots(g) ? g.b * g.to * g.ci * g.k : 0;  // the windows
 }
 
 void conv1d_backward(graph::BackwardCtx& c) {

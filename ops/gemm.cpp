@@ -164,40 +164,57 @@ __attribute__((target("avx512f"))) void dot_tile_avx512(std::int64_t k, const fl
     for (int j = 0; j < NJ; ++j) c[i * rs + j * cs] = _mm512_reduce_add_ps(acc[i][j]);  // the tree 8, 4, 2, 1
 }
 
-// The same sums with AVX2 + FMA: each 16-lane accumulator is two 8-lane halves (lanes 0-7, 8-15),
-// so every lane sees the same fused multiply-adds as in the AVX-512 tile and the reduction
-// (8: lo + hi, then 4, 2, 1) is the same tree: bit-identical results. 16 ymm registers hold at
-// most 4 accumulators (8 halves), hence tiles of 1 x 4 and 2 x 2.
+// AVX2 + FMA: 8-lane accumulators (AVX-512's 16 do not fit 16 ymm registers in tiles large
+// enough to keep the loads below the FMAs), so its sums are its own, not AVX-512's bits. A 3 x 4
+// tile holds 12 accumulators + 3 rows of a + 1 of b: 7 loads per 12 FMAs. Full 8-float chunks load
+// unmasked; only the k % 8 tail is masked. Each element is the lane-wise sum over the chunks, then
+// the tree 4, 2, 1: its value depends on its two rows only, never on the tile it is computed in.
 template <int MI, int NJ>
 __attribute__((target("avx2,fma"))) void dot_tile_avx2(std::int64_t k, const float* a, std::int64_t lda,
                                                        const float* b, std::int64_t ldb, float* c, std::int64_t rs,
                                                        std::int64_t cs) {
-  static_assert(MI * NJ <= 4, "accumulators beyond 16 ymm registers spill");
-  __m256 lo[MI][NJ], hi[MI][NJ];
+  static_assert(MI * NJ + MI + 1 <= 16, "accumulators beyond 16 ymm registers spill");
+  __m256 acc[MI][NJ];
   for (int i = 0; i < MI; ++i)
-    for (int j = 0; j < NJ; ++j) lo[i][j] = hi[i][j] = _mm256_setzero_ps();
-  const __m256i iota_lo = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), iota_hi = _mm256_setr_epi32(8, 9, 10, 11, 12, 13, 14, 15);
-  for (std::int64_t p = 0; p < k; p += kDotLanes) {
-    const __m256i left = _mm256_set1_epi32(static_cast<int>(std::min<std::int64_t>(k - p, kDotLanes)));
-    const __m256i mlo = _mm256_cmpgt_epi32(left, iota_lo), mhi = _mm256_cmpgt_epi32(left, iota_hi);
+    for (int j = 0; j < NJ; ++j) acc[i][j] = _mm256_setzero_ps();
+  const std::int64_t k16 = k / 16 * 16, k8 = k / 8 * 8;
+  std::int64_t       p   = 0;
+  for (; p < k16; p += 16) {
+    // one prefetch per cache line and row: whichever operand is the weights streams from memory
 #pragma GCC unroll 4
     for (int j = 0; j < NJ; ++j) _mm_prefetch(reinterpret_cast<const char*>(b + j * ldb + p + kDotPrefetch), _MM_HINT_T0);
 #pragma GCC unroll 4
     for (int i = 0; i < MI; ++i) _mm_prefetch(reinterpret_cast<const char*>(a + i * lda + p + kDotPrefetch), _MM_HINT_T0);
+#pragma GCC unroll 2
+    for (int h = 0; h < 16; h += 8) {
+      __m256 av[MI];
 #pragma GCC unroll 4
-    for (int i = 0; i < MI; ++i) {
-      const __m256 alo = _mm256_maskload_ps(a + i * lda + p, mlo), ahi = _mm256_maskload_ps(a + i * lda + p + 8, mhi);
+      for (int i = 0; i < MI; ++i) av[i] = _mm256_loadu_ps(a + i * lda + p + h);
 #pragma GCC unroll 4
       for (int j = 0; j < NJ; ++j) {
-        lo[i][j] = _mm256_fmadd_ps(alo, _mm256_maskload_ps(b + j * ldb + p, mlo), lo[i][j]);
-        hi[i][j] = _mm256_fmadd_ps(ahi, _mm256_maskload_ps(b + j * ldb + p + 8, mhi), hi[i][j]);
+        const __m256 bv = _mm256_loadu_ps(b + j * ldb + p + h);
+#pragma GCC unroll 4
+        for (int i = 0; i < MI; ++i) acc[i][j] = _mm256_fmadd_ps(av[i], bv, acc[i][j]);
       }
+    }
+  }
+  for (; p < k; p += 8) {
+    const __m256i mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int>(std::min<std::int64_t>(k - p, 8))),
+                                            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+    const bool full = p < k8;
+    __m256     av[MI];
+#pragma GCC unroll 4
+    for (int i = 0; i < MI; ++i) av[i] = full ? _mm256_loadu_ps(a + i * lda + p) : _mm256_maskload_ps(a + i * lda + p, mask);
+#pragma GCC unroll 4
+    for (int j = 0; j < NJ; ++j) {
+      const __m256 bv = full ? _mm256_loadu_ps(b + j * ldb + p) : _mm256_maskload_ps(b + j * ldb + p, mask);
+#pragma GCC unroll 4
+      for (int i = 0; i < MI; ++i) acc[i][j] = _mm256_fmadd_ps(av[i], bv, acc[i][j]);
     }
   }
   for (int i = 0; i < MI; ++i)
     for (int j = 0; j < NJ; ++j) {
-      const __m256 s8 = _mm256_add_ps(lo[i][j], hi[i][j]);
-      const __m128 s4 = _mm_add_ps(_mm256_castps256_ps128(s8), _mm256_extractf128_ps(s8, 1));
+      const __m128 s4 = _mm_add_ps(_mm256_castps256_ps128(acc[i][j]), _mm256_extractf128_ps(acc[i][j], 1));
       const __m128 s2 = _mm_add_ps(s4, _mm_movehl_ps(s4, s4));
       const __m128 s1 = _mm_add_ss(s2, _mm_shuffle_ps(s2, s2, 1));
       c[i * rs + j * cs] = _mm_cvtss_f32(s1);
@@ -231,8 +248,9 @@ void dot_tile_portable(std::int64_t k, const float* a, std::int64_t lda, const f
 const DotTile kPortableTiles[4][4] = LOOM_DOT_TILES(dot_tile_portable);
 #if LOOM_HAVE_X86_TILES
 const DotTile kAvx512Tiles[4][4] = LOOM_DOT_TILES(dot_tile_avx512);
-const DotTile kAvx2RowTiles[4]    = {dot_tile_avx2<1, 1>, dot_tile_avx2<1, 2>, dot_tile_avx2<1, 3>, dot_tile_avx2<1, 4>};
-const DotTile kAvx2PairTiles[2]   = {dot_tile_avx2<2, 1>, dot_tile_avx2<2, 2>};
+const DotTile kAvx2Tiles[3][4]   = {{dot_tile_avx2<1, 1>, dot_tile_avx2<1, 2>, dot_tile_avx2<1, 3>, dot_tile_avx2<1, 4>},
+                                     {dot_tile_avx2<2, 1>, dot_tile_avx2<2, 2>, dot_tile_avx2<2, 3>, dot_tile_avx2<2, 4>},
+                                     {dot_tile_avx2<3, 1>, dot_tile_avx2<3, 2>, dot_tile_avx2<3, 3>, dot_tile_avx2<3, 4>}};
 #endif
 #undef LOOM_DOT_TILES
 
@@ -245,16 +263,13 @@ void dots_with(const DotTile (&tiles)[4][4], std::int64_t m, std::int64_t n, std
 }
 
 #if LOOM_HAVE_X86_TILES
-// Pairs of rows in 2 x 2 tiles, a last odd row in 1 x 4 tiles.
+// 3 x 4 tiles, smaller at the edges
 void dots_avx2(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
                std::int64_t ldb, float* c, std::int64_t rs, std::int64_t cs) {
-  std::int64_t i = 0;
-  for (; i + 2 <= m; i += 2)
-    for (std::int64_t j = 0; j < n; j += 2)
-      kAvx2PairTiles[std::min<std::int64_t>(2, n - j) - 1](k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
-  if (i < m)
+  for (std::int64_t i = 0; i < m; i += 3)
     for (std::int64_t j = 0; j < n; j += 4)
-      kAvx2RowTiles[std::min<std::int64_t>(4, n - j) - 1](k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
+      kAvx2Tiles[std::min<std::int64_t>(3, m - i) - 1][std::min<std::int64_t>(4, n - j) - 1](
+          k, a + i * lda, lda, b + j * ldb, ldb, c + i * rs + j * cs, rs, cs);
 }
 #endif
 

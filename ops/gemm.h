@@ -41,18 +41,20 @@ void sgemm_with(GemmBackend backend, bool ta, bool tb, std::int64_t m, std::int6
 
 // C = A B^T for operands that are both contiguous along k, where m or n is small:
 //   c[i * rs_c + j * cs_c] = sum_p a[i * lda + p] * b[j * ldb + p],   i < m, j < n, p < k.
-// No packing, no allocation. Each element is one dot product accumulated lane-wise over 16-float
-// chunks of p (the tail in the first lanes) and then reduced in a fixed tree, so its value depends
-// only on its two rows -- never on m, n, the 4x4 tiling or the calling thread. For the batch-1
-// products of sampling (a convolution with 4..16 output positions, a linear layer on one row),
-// where a packed GEMM spends more time packing the weights than multiplying with them.
+// No packing, no allocation. Each element is one dot product accumulated lane-wise over chunks of
+// p (8 floats with AVX2, 16 with AVX-512; the tail in the first lanes) and then reduced in a fixed
+// tree, so its value depends only on its two rows -- never on m, n, the tiling or the calling
+// thread. For the batch-1 products of sampling (a convolution with 4..16 output positions, a
+// linear layer on one row), where a packed GEMM spends more time packing the weights than
+// multiplying with them.
 void dots_nt(std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda, const float* b,
              std::int64_t ldb, float* c, std::int64_t rs_c, std::int64_t cs_c);
 
-// dots_nt's kernels: the same lane-wise sums with AVX-512 tiles (up to 4 x 4), AVX2 + FMA tiles
-// (1 x 4 and 2 x 2; bit-identical to AVX-512's) or plain C++ (portable; its products and sums may
-// round separately). `best` is the fastest this CPU runs, chosen once at run time, whatever -march
-// the build used. dots_nt_with throws std::invalid_argument for a kernel this CPU cannot run.
+// dots_nt's kernels: AVX-512 tiles (up to 4 x 4, 16 lanes), AVX2 + FMA tiles (up to 3 x 4, 8
+// lanes: within rounding of AVX-512's, not its bits) or plain C++ (portable; its products and sums
+// may round separately). `best` is the fastest this CPU runs, chosen once at run time, whatever
+// -march the build used, so one machine always gets the same bits. dots_nt_with throws
+// std::invalid_argument for a kernel this CPU cannot run.
 enum class DotKernel { best, avx512, avx2, portable };
 bool dot_kernel_available(DotKernel kernel);
 void dots_nt_with(DotKernel kernel, std::int64_t m, std::int64_t n, std::int64_t k, const float* a, std::int64_t lda,

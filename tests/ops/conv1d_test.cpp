@@ -102,6 +102,29 @@ TEST(Conv1d, LongBatchesWithATailMatchRefAndSplit) {
   }
 }
 
+// Sampling's convolutions (fewer than 64 output positions in the batch) run as dot products of the
+// weight rows with the transposed input windows (ops::dots_nt): the U-Net's batch-1 widths, three
+// batch rows, stride 2, (ci, kk) lengths off multiples of 8 and channel counts off the 24-row items.
+TEST(Conv1d, SamplingDotProductsMatchRefAndSplit) {
+  struct Geo {
+    std::int64_t b, ci, t, co;
+    int          k, s, p;
+    bool         bias;
+  };
+  for (const Geo& c : {Geo{1, 256, 4, 256, 5, 1, 2, true}, Geo{1, 512, 4, 128, 1, 1, 0, true}, Geo{3, 3, 16, 50, 5, 1, 2, true},
+                       Geo{1, 64, 16, 64, 3, 2, 1, true}, Geo{2, 7, 9, 25, 5, 1, 0, false}, Geo{1, 2, 16, 64, 5, 1, 2, false}}) {
+    SCOPED_TRACE(testing::Message() << "b " << c.b << " ci " << c.ci << " t " << c.t << " co " << c.co << " k " << c.k
+                                    << " s " << c.s << " p " << c.p);
+    std::vector<InputSpec> in{{{c.b, c.ci, c.t}}, {{c.co, c.ci, c.k}}};
+    if (c.bias) in.push_back({{c.co}});
+    const OpCase oc{.inputs   = in,
+                    .build    = [=](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], c.s, c.p, c.bias ? x[2] : Tensor{}); },
+                    .fast_tol = 1e-5f};
+    check_fast_matches_ref(oc);
+    check_split_invariance(oc);
+  }
+}
+
 // Batches of at least winograd::kMinCols tiles of 4 outputs take the Winograd F(4, k) kernels
 // (ops/conv1d_winograd.h) in all three passes: forward, conv1d_dx (its adjoint) and conv1d_dw.
 // Channel counts off multiples of 8 (the transforms' vector tails), a partial last tile, both

@@ -83,10 +83,10 @@ TEST(Gemm, SameBitsOnAnyThread) {
 }
 
 // dots_nt: against the double reference with tails in every dimension (m, n not multiples of the
-// 4x4 tile, k not a multiple of 16 lanes), written through row and column strides; and every
+// 3x4 / 4x4 tiles, k not a multiple of 8 or 16 lanes), written through row and column strides; and every
 // element is the same bits as when computed alone (its value depends on its two rows only).
 TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
-  for (auto [m, n, k] : {std::array<std::int64_t, 3>{1, 1, 1}, {1, 150, 37}, {3, 70, 16}, {37, 5, 300}, {9, 6, 17}}) {
+  for (auto [m, n, k] : {std::array<std::int64_t, 3>{1, 1, 1}, {1, 150, 37}, {3, 70, 16}, {37, 5, 300}, {9, 6, 17}, {7, 9, 1283}, {2, 3, 24}}) {
     graph::Rng         rng(static_cast<std::uint64_t>(m * 7 + n * 3 + k));
     const std::int64_t lda = k + 3, ldb = k + 1;
     std::vector<float> a(static_cast<std::size_t>(m * lda)), b(static_cast<std::size_t>(n * ldb));
@@ -106,19 +106,23 @@ TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
         dots_nt(1, 1, k, a.data() + i * lda, lda, b.data() + j * ldb, ldb, &alone, 1, 1);
         EXPECT_EQ(got, alone) << m << "x" << n << "x" << k << " at " << i << "," << j;
       }
-    // every kernel this CPU runs: the AVX2 tiles give the AVX-512 tiles' bits, the portable loop
-    // (products and sums may round separately) stays within rounding
+    // every kernel this CPU runs, each within rounding of the double reference and, like the
+    // best one, the same bits for an element whether computed in a tile or alone (AVX-512 sums 16
+    // lanes, AVX2 8: their bits may differ from each other)
     for (DotKernel kernel : {DotKernel::avx512, DotKernel::avx2, DotKernel::portable}) {
       if (!dot_kernel_available(kernel)) continue;
       std::vector<float> other(c.size());
       dots_nt_with(kernel, m, n, k, a.data(), lda, b.data(), ldb, other.data(), n, 1);
-      for (std::size_t e = 0; e < c.size(); ++e) {
-        if (kernel == DotKernel::portable) {
-          EXPECT_NEAR(other[e], c[e], 1e-6 * std::sqrt(static_cast<double>(k)) + 1e-7);
-        } else {
-          EXPECT_EQ(other[e], c[e]) << "kernel " << static_cast<int>(kernel) << ", " << m << "x" << n << "x" << k;
+      for (std::int64_t i = 0; i < m; ++i)
+        for (std::int64_t j = 0; j < n; ++j) {
+          const float got = other[static_cast<std::size_t>(i * n + j)];
+          EXPECT_NEAR(got, ref[static_cast<std::size_t>(i * n + j)], 2e-6 * std::sqrt(static_cast<double>(k)) + 1e-6)
+              << "kernel " << static_cast<int>(kernel) << ", " << m << "x" << n << "x" << k;
+          if (kernel == DotKernel::portable) continue;  // its products and sums may round separately
+          float alone = 0;
+          dots_nt_with(kernel, 1, 1, k, a.data() + i * lda, lda, b.data() + j * ldb, ldb, &alone, 1, 1);
+          EXPECT_EQ(got, alone) << "kernel " << static_cast<int>(kernel) << ", " << m << "x" << n << "x" << k;
         }
-      }
     }
   }
 }
