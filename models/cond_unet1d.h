@@ -12,6 +12,8 @@
 // (k4 s2 p1) on both levels; final Conv1dBlock and a 1x1 conv. T must be divisible by 4.
 #pragma once
 
+#include <cstdint>
+#include <string>
 #include <vector>
 
 #include "graph/graph.h"
@@ -42,5 +44,28 @@ graph::Tensor cond_res_block(const graph::Scope& s, graph::Tensor x, graph::Tens
 
 graph::Tensor cond_unet1d(const graph::Scope& s, graph::Tensor sample, graph::Tensor timestep,
                           graph::Tensor global_cond, const CondUnet1dConfig& cfg);
+
+// The same network split for sampling. A block's FiLM vector is Linear(Mish([emb(t), g])) =
+// W_t Mish(emb(t)) + W_g Mish(g) + b (Mish is elementwise, so it splits over the concatenation):
+// the first term depends only on the diffusion step, the second only on the observation. A
+// sampler computes the step terms of every timestep once ([N, film_width]), the observation terms
+// once per call ([B, film_width]), and runs only the trunk per denoising step on their sum, so the
+// FiLM weights are not streamed at every step. Same parameters and names as cond_unet1d; the sums
+// agree with it to rounding (two partial dot products instead of one).
+struct FilmBlock {
+  std::string  path;    // the residual block's scope under the U-Net's, e.g. "down_modules.1.0"
+  int          width;   // 2 x out channels (scale, bias), or out without cond_predict_scale
+  std::int64_t offset;  // into the concatenated FiLM vector
+};
+std::vector<FilmBlock> film_blocks(const CondUnet1dConfig& cfg);  // in the trunk's order
+std::int64_t           film_width(const CondUnet1dConfig& cfg);   // sum of the blocks' widths
+
+// timestep [N] -> W_t Mish(diffusion_step_encoder(t)) of every block, concatenated: [N, film_width]
+graph::Tensor cond_unet1d_step_film(const graph::Scope& s, graph::Tensor timestep, const CondUnet1dConfig& cfg);
+// global_cond [B, G] -> W_g Mish(g) + b of every block, concatenated: [B, film_width]
+graph::Tensor cond_unet1d_obs_film(const graph::Scope& s, graph::Tensor global_cond, const CondUnet1dConfig& cfg);
+// sample [B, T, input_dim], film [B, film_width] (step + observation terms) -> noise [B, T, input_dim]
+graph::Tensor cond_unet1d_trunk(const graph::Scope& s, graph::Tensor sample, graph::Tensor film,
+                                const CondUnet1dConfig& cfg);
 
 }  // namespace loom::models

@@ -15,7 +15,16 @@ struct PolicyRunner::Impl {
   int                            batch;
   TbbParallel                    par;
   graph::Graph                   g, g_enc;
-  models::DenoiserGraph          den;
+  models::DenoiserGraph          den;    // the transformer backbone: the whole denoiser per step
+  // The U-Net backbone (models::samples_with_film_split): the trunk per step on the FiLM terms,
+  // the step terms of every timestep computed once here, the observation terms once per call
+  // by the encoder's program.
+  bool                           split_film = false;
+  models::DenoiserTrunkGraph     trunk;
+  graph::Tensor                  obs_film;    // in g_enc: [B, W]
+  std::int64_t                   film_w = 0;  // W
+  std::vector<float>             step_film;   // [num_train_timesteps, W]
+  std::vector<float>             call_film;   // [B, W] this call's observation terms
   models::ObsEncoderGraph        enc;
   graph::ParamStore              ps, ps_enc;
   std::unique_ptr<graph::Program> prog, prog_enc;
@@ -53,24 +62,65 @@ struct PolicyRunner::Impl {
         std::copy(t->data.begin(), t->data.end(), e.value.data());
       }
     };
-    enc = models::build_obs_encoder(g_enc, cfg, b);
-    g_enc.mark_output(enc.cond);
+    split_film = models::samples_with_film_split(cfg);
+    enc        = models::build_obs_encoder(g_enc, cfg, b);
+    graph::Tensor enc_out = enc.cond;
+    if (split_film) enc_out = obs_film = models::cond_unet1d_obs_film(graph::Scope(g_enc), enc.cond, cfg.unet);
+    g_enc.mark_output(enc_out);
     load(ps_enc, g_enc);
-    prog_enc = std::make_unique<graph::Program>(g_enc, std::vector<graph::Tensor>{enc.cond}, ps_enc,
+    prog_enc = std::make_unique<graph::Program>(g_enc, std::vector<graph::Tensor>{enc_out}, ps_enc,
                                                 graph::CompileOptions{.workers = threads});
     feeder = std::make_unique<ObsFeeder>(cfg, enc, norm.fields());
     rows.resize(static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.n_obs_steps));
     for (std::size_t i = 0; i < rows.size(); ++i) rows[i] = static_cast<std::int64_t>(i);
 
-    den = models::build_denoiser(g, cfg, b);
-    g.mark_output(den.eps_hat);
+    graph::Tensor eps_hat;
+    if (split_film) {
+      trunk   = models::build_denoiser_trunk(g, cfg, b);
+      eps_hat = trunk.eps_hat;
+      film_w  = models::film_width(cfg.unet);
+      compute_step_film(load, threads);
+    } else {
+      den     = models::build_denoiser(g, cfg, b);
+      eps_hat = den.eps_hat;
+    }
+    g.mark_output(eps_hat);
     load(ps, g);
-    prog = std::make_unique<graph::Program>(g, std::vector<graph::Tensor>{den.eps_hat}, ps,
+    prog = std::make_unique<graph::Program>(g, std::vector<graph::Tensor>{eps_hat}, ps,
                                             graph::CompileOptions{.workers = threads});
     const std::size_t n = static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.horizon * cfg.action_dim);
     x.resize(n);
     next.resize(n);
     noise.resize(n);
+  }
+
+  // The step terms of every training timestep (DDPM and DDIM sample a subset), one batched pass.
+  template <typename Load>
+  void compute_step_film(Load& load, int threads) {
+    graph::Graph        gs;
+    graph::ParamStore   pss;
+    const int           n = sched.num_train_timesteps();
+    const graph::Tensor t = gs.input("timestep", {n});
+    const graph::Tensor f = models::cond_unet1d_step_film(graph::Scope(gs), t, cfg.unet);  // [n, W]
+    gs.mark_output(f);
+    load(pss, gs);
+    graph::Program p(gs, {f}, pss, graph::CompileOptions{.workers = threads});
+    auto           ts = p.input(t);
+    for (int i = 0; i < n; ++i) ts[static_cast<std::size_t>(i)] = static_cast<float>(i);
+    p.run(par);
+    step_film.assign(p.value(f).begin(), p.value(f).end());
+  }
+
+  // this step's FiLM input: the step term of timestep t plus each row's observation term
+  void set_film(int t) {
+    LOOM_CHECK(t >= 0 && t < sched.num_train_timesteps(), "sampling timestep {} outside [0, {})", t, sched.num_train_timesteps());
+    const float* st   = step_film.data() + static_cast<std::ptrdiff_t>(t) * film_w;
+    auto         film = prog->input(trunk.film);
+    for (std::size_t r = 0; r < static_cast<std::size_t>(batch); ++r)
+      for (std::size_t j = 0; j < static_cast<std::size_t>(film_w); ++j) {
+        const std::size_t e = r * static_cast<std::size_t>(film_w) + j;
+        film[e]             = st[j] + call_film[e];
+      }
   }
 };
 
@@ -110,16 +160,25 @@ void PolicyRunner::act(const ObsHistory& obs, std::span<float> actions, std::uin
   m.feeder->fill(*m.prog_enc, ObsRows{obs.state, obs.agent_pos, obs.images, obs.image_size}, m.rows,
                  /*training=*/false, nullptr);
   m.prog_enc->run(m.par);
-  const auto cond = m.prog_enc->value(m.enc.cond);
-  std::copy(cond.begin(), cond.end(), m.prog->input(m.den.cond).begin());
+  if (m.split_film) {
+    const auto obs = m.prog_enc->value(m.obs_film);
+    m.call_film.assign(obs.begin(), obs.end());
+  } else {
+    const auto cond = m.prog_enc->value(m.enc.cond);
+    std::copy(cond.begin(), cond.end(), m.prog->input(m.den.cond).begin());
+  }
+  const graph::Tensor noisy = m.split_film ? m.trunk.noisy : m.den.noisy;
+  const graph::Tensor eps_t = m.split_film ? m.trunk.eps_hat : m.den.eps_hat;
 
   graph::Rng rng = graph::Rng(seed).split("sample").split(call);
   for (float& v : m.x) v = rng.normal();
   for (int t : m.sched.inference_timesteps(c.num_inference_steps)) {
-    std::copy(m.x.begin(), m.x.end(), m.prog->input(m.den.noisy).begin());
-    for (float& v : m.prog->input(m.den.timestep)) v = static_cast<float>(t);
+    std::copy(m.x.begin(), m.x.end(), m.prog->input(noisy).begin());
+    if (m.split_film) m.set_film(t);
+    else
+      for (float& v : m.prog->input(m.den.timestep)) v = static_cast<float>(t);
     m.prog->run(m.par);
-    const auto eps = m.prog->value(m.den.eps_hat);
+    const auto eps = m.prog->value(eps_t);
     if (c.sampler == "ddim") {
       m.sched.ddim_step(eps, t, m.x, m.next, c.num_inference_steps);
     } else {

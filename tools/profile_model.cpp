@@ -19,7 +19,8 @@
 // image-paper the whole image model as the peer trains it: ResNet-18-GN (width 64, global average
 // pooling to 512, no Linear) on the 2 observation steps' 3x84x84 crops, each step's features with
 // the 2-d agent position -> the 1028-d condition of the small / paper U-Net. Sampling runs the
-// encoder once per call, then the denoising loop, as the peer does.
+// encoder once per call, then the denoising loop, as the peer does; loom's loop is the one
+// runtime::PolicyRunner runs, with the FiLM terms split off the trunk (profile_sampling).
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
 
@@ -90,15 +91,14 @@ graph::Tensor image_condition(graph::Graph& g, std::int64_t batch, std::vector<g
   return ops::reshape(per_step, {batch, kObsSteps * (f + 2)});
 }
 
-// with_encoder: images -> cond inside the graph (training); otherwise cond is an input (the
-// sampling loop, which runs the encoder once per call in its own program)
+// the training graph: images -> cond inside the graph for the image models, else cond is an input
 ModelGraph build_model(graph::Graph& g, const ProfileModelOptions& o, const models::CondUnet1dConfig& cfg,
-                       std::int64_t batch, bool with_encoder) {
+                       std::int64_t batch) {
   ModelGraph mg;
   mg.x = g.input("sample", {batch, 16, cfg.input_dim});  // horizon 16
   mg.t = g.input("timestep", {batch});
   graph::Tensor cond;
-  if (with_encoder && has_encoder(o)) cond = image_condition(g, batch, mg.uniform_inputs);
+  if (has_encoder(o)) cond = image_condition(g, batch, mg.uniform_inputs);
   else mg.uniform_inputs.push_back(cond = g.input("global_cond", {batch, cfg.global_cond_dim}));
   mg.eps = models::cond_unet1d(graph::Scope(g), mg.x, mg.t, cond, cfg);
   return mg;
@@ -157,7 +157,7 @@ double peak_rss_mib() {
 void profile_training(const ProfileModelOptions& o, const models::CondUnet1dConfig& cfg, const graph::Parallel& par,
                       double peak) {
   graph::Graph        g;
-  const ModelGraph    m     = build_model(g, o, cfg, o.batch, /*with_encoder=*/true);
+  const ModelGraph    m     = build_model(g, o, cfg, o.batch);
   const graph::Tensor noise = g.input("noise", m.eps.shape());
   const graph::Tensor loss  = ops::mse_loss(m.eps, noise);
   const auto             grads = ops::gradients(loss, g.params());
@@ -226,51 +226,65 @@ void profile_training(const ProfileModelOptions& o, const models::CondUnet1dConf
   std::fflush(stdout);
 }
 
+// The sampling loop as runtime::PolicyRunner runs it (models/cond_unet1d.h, "split for sampling"):
+// the FiLM step terms of every timestep once, before timing (the runner does it once per policy);
+// per call the observation program (the image encoder, or the state condition) with the FiLM
+// observation terms on top; per denoising step the trunk on their sum.
 void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConfig& cfg, const graph::Parallel& par) {
   const models::NoiseScheduler sched;
+  const std::int64_t           fw = models::film_width(cfg);
   std::printf("## Sampling latency: %s, %d threads\n\n| sampler | steps | batch | ms/call | ms/sample |\n"
               "|---|---:|---:|---:|---:|\n", o.model.c_str(), par.workers());
   std::string sampling_ops;
-  for (int b : o.sample_batches) {
+  // step terms [num_train_timesteps, W]: the same for every batch size
+  std::vector<float> step_film;
+  double             step_film_ms = 0;
+  {
     graph::Graph        g;
-    const ModelGraph    m = build_model(g, o, cfg, b, /*with_encoder=*/false);
+    const int           n = sched.num_train_timesteps();
+    const graph::Tensor t = g.input("timestep", {n}), f = models::cond_unet1d_step_film(graph::Scope(g), t, cfg);
     graph::ParamStore   ps;
     ps.init_from(g, 1);
-    const graph::Tensor x = m.x, t = m.t, cond = m.uniform_inputs[0], eps = m.eps;
+    graph::Program p(g, {f}, ps, {.workers = par.workers()});
+    for (int i = 0; i < n; ++i) p.input(t)[static_cast<std::size_t>(i)] = static_cast<float>(i);
+    const auto t0 = Clock::now();
+    p.run(par);
+    step_film_ms = 1e3 * seconds_since(t0);
+    step_film.assign(p.value(f).begin(), p.value(f).end());
+  }
+  for (int b : o.sample_batches) {
+    graph::Graph        g;
+    const graph::Tensor x = g.input("sample", {b, 16, cfg.input_dim}), film = g.input("film", {b, fw});  // horizon 16
+    const graph::Tensor eps = models::cond_unet1d_trunk(graph::Scope(g), x, film, cfg);
+    graph::ParamStore   ps;
+    ps.init_from(g, 1);
     graph::Program      p(g, {eps}, ps, {.workers = par.workers()});
     graph::Rng          rng(4);
-    // the image models' encoder: its own program, run once per call (images -> cond)
-    std::unique_ptr<graph::Graph>   eg;
-    std::unique_ptr<graph::ParamStore> eps_store;
-    std::unique_ptr<graph::Program> enc;
-    graph::Tensor                   enc_cond;
-    std::vector<graph::Tensor>      enc_inputs;
-    if (has_encoder(o)) {
-      eg        = std::make_unique<graph::Graph>();
-      enc_cond  = image_condition(*eg, b, enc_inputs);
-      eps_store = std::make_unique<graph::ParamStore>();
-      eps_store->init_from(*eg, 1);
-      enc = std::make_unique<graph::Program>(*eg, std::vector<graph::Tensor>{enc_cond}, *eps_store,
-                                             graph::CompileOptions{.workers = par.workers()});
-      for (const graph::Tensor& in : enc_inputs)
-        for (float& v : enc->input(in)) v = rng.uniform(-1, 1);
-    } else {
-      for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
-    }
+    // per call: images -> the encoder -> cond (image models), or cond as an input; -> observation terms
+    graph::Graph               og;
+    std::vector<graph::Tensor> obs_inputs;
+    graph::Tensor              cond;
+    if (has_encoder(o)) cond = image_condition(og, b, obs_inputs);
+    else obs_inputs.push_back(cond = og.input("global_cond", {b, cfg.global_cond_dim}));
+    const graph::Tensor obs_film = models::cond_unet1d_obs_film(graph::Scope(og), cond, cfg);
+    graph::ParamStore   ops_store;
+    ops_store.init_from(og, 1);
+    graph::Program obs(og, {obs_film}, ops_store, {.workers = par.workers()});
+    for (const graph::Tensor& in : obs_inputs)
+      for (float& v : obs.input(in)) v = rng.uniform(-1, 1);
     const std::size_t  n = static_cast<std::size_t>(x.numel());
-    std::vector<float> cur(n), next(n), noise(n);
+    std::vector<float> cur(n), next(n), noise(n), call_film(static_cast<std::size_t>(b * fw));
     for (const auto& [name, steps] : {std::pair<std::string, int>{"DDPM", o.ddpm_steps}, {"DDIM", o.ddim_steps}}) {
       const std::vector<int> ts = sched.inference_timesteps(steps);
       auto                   once = [&] {
-        if (enc) {
-          enc->run(par);
-          const auto c = enc->value(enc_cond);
-          std::copy(c.begin(), c.end(), p.input(cond).begin());
-        }
+        obs.run(par);
+        std::copy(obs.value(obs_film).begin(), obs.value(obs_film).end(), call_film.begin());
         for (float& v : cur) v = rng.normal();
         for (int ti : ts) {
           std::copy(cur.begin(), cur.end(), p.input(x).begin());
-          std::fill(p.input(t).begin(), p.input(t).end(), static_cast<float>(ti));
+          const float* st = step_film.data() + static_cast<std::ptrdiff_t>(ti) * fw;
+          auto         fi = p.input(film);
+          for (std::size_t e = 0; e < fi.size(); ++e) fi[e] = st[e % static_cast<std::size_t>(fw)] + call_film[e];
           p.run(par);
           if (name == "DDPM") {
             for (float& v : noise) v = rng.normal();
@@ -288,19 +302,26 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
       std::printf("| %s | %d | %d | %.2f | %.3f |\n", name.c_str(), steps, b, 1e3 * s, 1e3 * s / b);
       std::fflush(stdout);
     }
-    if (b == o.sample_batches.back()) {  // where one denoising step's time goes, at the largest batch
-      p.set_profiling(true);
-      constexpr int runs = 5;
-      for (int r = 0; r < runs; ++r) p.run(par);
-      p.set_profiling(false);
-      double total = 0;
-      for (const auto& t : p.op_times()) total += t.seconds;
-      sampling_ops = fmt::format("### Per op, one denoising step at batch {} (U-Net forward, profiled over {} runs)\n\n"
-                                 "| op | ms/step | share |\n|---|---:|---:|\n", b, runs);
-      for (const auto& t : p.op_times())
-        sampling_ops += fmt::format("| {} | {:.3f} | {:.1f}% |\n", t.op, 1e3 * t.seconds / runs, 100.0 * t.seconds / total);
+    if (b == o.sample_batches.back()) {  // where one call's time goes, at the largest batch
+      auto table = [&](graph::Program& prog, const std::string& title, const char* per) {
+        prog.set_profiling(true);
+        constexpr int runs = 5;
+        for (int r = 0; r < runs; ++r) prog.run(par);
+        prog.set_profiling(false);
+        double total = 0;
+        for (const auto& t : prog.op_times()) total += t.seconds;
+        std::string out = fmt::format("### Per op, {} at batch {} (profiled over {} runs)\n\n| op | ms/{} | share |\n|---|---:|---:|\n",
+                                      title, b, runs, per);
+        for (const auto& t : prog.op_times())
+          out += fmt::format("| {} | {:.3f} | {:.1f}% |\n", t.op, 1e3 * t.seconds / runs, 100.0 * t.seconds / total);
+        return out;
+      };
+      sampling_ops = table(p, "one denoising step (the U-Net's trunk)", "step");
+      if (has_encoder(o)) sampling_ops += "\n" + table(obs, "the observation program (encoder and FiLM terms, once per call)", "call");
     }
   }
+  std::printf("\nThe FiLM step terms of all %d timesteps, computed once per policy before sampling: %.2f ms.\n",
+              sched.num_train_timesteps(), step_film_ms);
   std::printf("\n%s\n", sampling_ops.c_str());
 }
 

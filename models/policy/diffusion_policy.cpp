@@ -278,6 +278,17 @@ PolicyConfig policy_preset(const std::string& name, const std::string& regime, c
   return PolicyConfig::from_json(c.to_json(), "preset " + name);
 }
 
+bool samples_with_film_split(const PolicyConfig& cfg) { return cfg.backbone == "unet"; }
+
+DenoiserTrunkGraph build_denoiser_trunk(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch) {
+  LOOM_CHECK(samples_with_film_split(cfg), "build_denoiser_trunk: backbone '{}' has no FiLM trunk", cfg.backbone);
+  DenoiserTrunkGraph d;
+  d.noisy   = g.input("noisy_action", {batch, cfg.horizon, cfg.action_dim});  // [B, Tp, A]
+  d.film    = g.input("film", {batch, film_width(cfg.unet)});                  // [B, W]
+  d.eps_hat = cond_unet1d_trunk(graph::Scope(g), d.noisy, d.film, cfg.unet);   // [B, Tp, A]
+  return d;
+}
+
 std::string denoiser_prefix(const PolicyConfig& cfg) { return cfg.backbone == "transformer" ? "model" : ""; }
 
 DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch, graph::Tensor cond,

@@ -122,6 +122,17 @@ struct DenoiserGraph {
 DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch,
                              graph::Tensor cond = {}, bool training = false);
 
+// Sampling with the U-Net backbone (models/cond_unet1d.h): the trunk on a FiLM input [B, W]
+// (W = film_width(cfg.unet)), which the sampler sets at every step to the step term of that
+// timestep plus the observation term of the call; `timestep` and `cond` stay invalid. The step
+// terms of all num_train_timesteps come from cond_unet1d_step_film (once per policy), the
+// observation terms from cond_unet1d_obs_film on the encoder's condition (once per call).
+struct DenoiserTrunkGraph {
+  graph::Tensor noisy, film, eps_hat;
+};
+bool               samples_with_film_split(const PolicyConfig& cfg);  // the U-Net backbone
+DenoiserTrunkGraph build_denoiser_trunk(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch);
+
 // The parameter-name prefix of the denoiser's parameters ("" for the U-Net, whose names are
 // DP's ConditionalUnet1D keys at the root; "model" for the transformer).
 std::string denoiser_prefix(const PolicyConfig& cfg);

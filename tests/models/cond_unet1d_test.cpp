@@ -161,3 +161,62 @@ TEST(CondUnet1d, GradientsMatchTorchReplicaGolden) {
 
 }  // namespace
 }  // namespace loom::models
+
+namespace loom::models {
+namespace {
+
+// Sampling's split (cond_unet1d.h): the FiLM step terms from the timesteps, the observation terms
+// from the condition, the trunk on their sum -- the PyTorch replica's output to the forward
+// test's tolerance, from the same golden weights and inputs.
+TEST(CondUnet1d, SplitFilmSamplingMatchesTorchReplicaGolden) {
+  const graph::SafetensorsFile f = graph::read_safetensors(std::string(LOOM_GOLDEN_DIR) + "/unet_small.safetensors");
+  CondUnet1dConfig             cfg;
+  cfg.global_cond_dim = 6;
+  cfg.step_embed_dim  = 16;
+  cfg.down_dims       = {8, 16, 32};
+  graph::ParamStore ps;
+  for (const graph::SafeTensor& st : f.tensors) {
+    if (st.name.rfind("input.", 0) == 0 || st.name.rfind("grad.", 0) == 0 || st.name == "output" || st.name == "loss") continue;
+    auto& e = ps.add(st.name, st.shape);
+    std::memcpy(e.value.data(), st.data.data(), st.data.size() * 4);
+  }
+  const std::int64_t w = film_width(cfg);
+  ASSERT_EQ(w, 2 * (8 + 8 + 16 + 16 + 32 + 32 + 32 + 32 + 16 + 16 + 8 + 8));
+  auto run = [&](graph::Graph& g, graph::Tensor in, const char* golden, graph::Tensor out) {
+    graph::Program p(g, {out}, ps);
+    const auto     src = f.find(golden)->data;
+    std::copy(src.begin(), src.end(), p.input(in).begin());
+    p.run(graph::SerialParallel{});
+    return std::vector<float>(p.value(out).begin(), p.value(out).end());
+  };
+  graph::Graph        gs, go, gt;
+  const graph::Tensor t = gs.input("t", {2}), cond = go.input("cond", {2, 6});
+  const auto step = run(gs, t, "input.timestep", cond_unet1d_step_film(graph::Scope(gs), t, cfg));       // [2, W]
+  const auto obs  = run(go, cond, "input.global_cond", cond_unet1d_obs_film(graph::Scope(go), cond, cfg));  // [2, W]
+  const graph::Tensor sample = gt.input("sample", {2, 16, 2}), film = gt.input("film", {2, w});
+  const graph::Tensor y      = cond_unet1d_trunk(graph::Scope(gt), sample, film, cfg);
+  graph::Program      p(gt, {y}, ps);
+  const auto          src = f.find("input.sample")->data;
+  std::copy(src.begin(), src.end(), p.input(sample).begin());
+  for (std::size_t e = 0; e < step.size(); ++e) p.input(film)[e] = step[e] + obs[e];
+  p.run(graph::SerialParallel{});
+  const auto want  = f.find("output")->data;
+  float      scale = 0.0f;
+  for (float v : want) scale = std::max(scale, std::fabs(v));
+  for (std::size_t i = 0; i < want.size(); ++i) ASSERT_NEAR(p.value(y)[i], want[i], 1e-4f * scale) << "element " << i;
+}
+
+TEST(CondUnet1d, TrunkRejectsAFilmOfTheWrongWidth) {
+  graph::Graph     g;
+  CondUnet1dConfig cfg;
+  cfg.down_dims = {8, 16, 32};
+  try {
+    cond_unet1d_trunk(graph::Scope(g), g.input("sample", {2, 16, 2}), g.input("film", {2, film_width(cfg) - 1}), cfg);
+    FAIL() << "expected a graph error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("film must be [2, 448]"), std::string::npos) << e.what();
+  }
+}
+
+}  // namespace
+}  // namespace loom::models
