@@ -227,11 +227,43 @@ void conv1d_dx_ref(const KernelCtx& c) {
       }
 }
 
+// Sampling's transposed convolutions (fewer than kDotMaxCols columns of dy: the U-Net's upsampling
+// at batch 1..3): per batch row and block of kDxBlockCi input channels, cols^T [To, w] = dy^T
+// [To, Co] W[:, block] -- an NN product that streams W's rows, where the whole-batch path's W^T dy
+// runs libxsmm's transposed case on one core -- then col2im of the block's channels.
+constexpr std::int64_t kDxBlockCi = 16;
+bool conv1d_dx_small(const Geo& g) { return g.b * g.to < kDotMaxCols; }
+
+void conv1d_dx_small_batch(const KernelCtx& c, const Geo& g) {
+  const std::int64_t cik = g.ci * g.k, nblk = (g.ci + kDxBlockCi - 1) / kDxBlockCi;
+  c.par.for_range(g.b * nblk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
+    float* dyt  = c.scratch + worker * c.scratch_floats;  // [To, Co]
+    float* colt = dyt + g.to * g.co;                      // [To, kDxBlockCi*K]
+    for (std::int64_t item = lo; item < hi; ++item) {
+      const std::int64_t b = item / nblk, ci0 = item % nblk * kDxBlockCi, nci = std::min(kDxBlockCi, g.ci - ci0);
+      const std::int64_t w = nci * g.k;
+      const float*       dy = in(c, 0) + b * g.co * g.to;
+      for (std::int64_t co = 0; co < g.co; ++co)
+        for (std::int64_t t = 0; t < g.to; ++t) dyt[t * g.co + co] = dy[co * g.to + t];
+      sgemm(false, false, g.to, w, g.co, 1.0f, dyt, g.co, in(c, 1) + ci0 * g.k, cik, 0.0f, colt, w);
+      float* dx = c.out + (b * g.ci + ci0) * g.ti;  // [nci, Ti]
+      std::fill(dx, dx + nci * g.ti, 0.0f);
+      for (std::int64_t t = 0; t < g.to; ++t)
+        for (std::int64_t r = 0; r < nci; ++r)
+          for (std::int64_t kk = 0; kk < g.k; ++kk) {
+            const std::int64_t ti = t * g.s - g.p + kk;
+            if (ti >= 0 && ti < g.ti) dx[r * g.ti + ti] += colt[t * w + r * g.k + kk];
+          }
+    }
+  });
+}
+
 // per chunk of batch rows: gather dy [Co, nb*To], cols = W^T dy [Ci*K, nb*To], col2im per row
 void conv1d_dx_fast(const KernelCtx& c) {
   const Geo          g   = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
   const std::int64_t cik = g.ci * g.k;
   if (const auto wg = winograd_adjoint(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), true, nullptr, c.out, winograd::Scratch::of(c));
+  if (conv1d_dx_small(g)) return conv1d_dx_small_batch(c, g);
   c.par.for_range((g.b + kBatchChunk - 1) / kBatchChunk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* dyg = col + cik * kBatchChunk * g.to;         // [Co, chunk*To]
@@ -256,6 +288,8 @@ std::int64_t conv1d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   const Shape& w = gr.node(n.inputs[1]).shape;
   if (const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>())))
     return winograd::forward_worker_floats(*wg);
+  const Geo g = geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>());
+  if (conv1d_dx_small(g)) return g.to * (g.co + kDxBlockCi * g.k);  // dy^T + one block's cols^T
   return (w[1] * w[2] + w[0]) * kBatchChunk * gr.node(n.inputs[0]).shape[2];
 }
 

@@ -104,7 +104,8 @@ TEST(Conv1d, LongBatchesWithATailMatchRefAndSplit) {
 
 // Sampling's convolutions (fewer than 64 output positions in the batch) run as dot products of the
 // weight rows with the transposed input windows (ops::dots_nt): the U-Net's batch-1 widths, three
-// batch rows, stride 2, (ci, kk) lengths off multiples of 8 and channel counts off the 24-row items.
+// batch rows, stride 2, (ci, kk) lengths off multiples of 8 and channel counts off the 24-row items;
+// its transposed convolutions per block of input channels.
 TEST(Conv1d, SamplingDotProductsMatchRefAndSplit) {
   struct Geo {
     std::int64_t b, ci, t, co;
@@ -120,6 +121,16 @@ TEST(Conv1d, SamplingDotProductsMatchRefAndSplit) {
     const OpCase oc{.inputs   = in,
                     .build    = [=](const std::vector<Tensor>& x) { return ops::conv1d(x[0], x[1], c.s, c.p, c.bias ? x[2] : Tensor{}); },
                     .fast_tol = 1e-5f};
+    check_fast_matches_ref(oc);
+    check_split_invariance(oc);
+  }
+  // the transposed convolutions (k4 s2 p1) at the U-Net's batch-1 widths, and 37 input channels
+  // over three batch rows (blocks of 16 channels with a partial last one)
+  for (const OpCase& oc : {OpCase{.inputs   = {{{1, 128, 4}}, {{128, 128, 4}}},
+                                  .build    = [](const std::vector<Tensor>& x) { return ops::conv1d_dx(x[0], x[1], 8, 2, 1); },
+                                  .fast_tol = 1e-5f},
+                           OpCase{.inputs = {{{3, 20, 8}}, {{20, 37, 4}}},
+                                  .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dx(x[0], x[1], 16, 2, 1); }}}) {
     check_fast_matches_ref(oc);
     check_split_invariance(oc);
   }
