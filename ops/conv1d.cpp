@@ -122,19 +122,32 @@ constexpr std::int64_t kDotRows    = 24;  // output channels per work item: whol
 bool conv1d_as_dots(const Geo& g) { return g.b * g.to < kDotMaxCols; }
 
 // the windows of one batch row x_b [Ci, Ti], transposed: win [To, Ci*K], win[t][ci*K + kk] =
-// x_b[ci][t*s - p + kk], zero outside the input
-void windows(float* win, const float* xb, const Geo& g) {
-  const std::int64_t cik = g.ci * g.k;
+// x_b[ci][t*s - p + kk], zero outside the input. K is a template argument for the U-Net's kernel
+// sizes so that the inner copies are a few moves, not a memmove call per channel.
+template <int K>
+void windows_k(float* win, const float* xb, const Geo& g) {
+  const std::int64_t k = K > 0 ? K : g.k, cik = g.ci * k;
   for (std::int64_t t = 0; t < g.to; ++t) {
     float*             row = win + t * cik;
     const std::int64_t t0  = t * g.s - g.p;
-    const std::int64_t k0 = std::max<std::int64_t>(0, -t0), k1 = std::min<std::int64_t>(g.k, g.ti - t0);
-    if (k0 == 0 && k1 == g.k) {  // inside: K floats per channel
-      for (std::int64_t ci = 0; ci < g.ci; ++ci) std::copy_n(xb + ci * g.ti + t0, g.k, row + ci * g.k);
+    const std::int64_t k0 = std::max<std::int64_t>(0, -t0), k1 = std::min<std::int64_t>(k, g.ti - t0);
+    if (k0 == 0 && k1 == k) {  // inside the input
+      for (std::int64_t ci = 0; ci < g.ci; ++ci)
+#pragma GCC unroll 8
+        for (std::int64_t kk = 0; kk < k; ++kk) row[ci * k + kk] = xb[ci * g.ti + t0 + kk];
       continue;
     }
     for (std::int64_t ci = 0; ci < g.ci; ++ci)
-      for (std::int64_t kk = 0; kk < g.k; ++kk) row[ci * g.k + kk] = kk >= k0 && kk < k1 ? xb[ci * g.ti + t0 + kk] : 0.0f;
+      for (std::int64_t kk = 0; kk < k; ++kk) row[ci * k + kk] = kk >= k0 && kk < k1 ? xb[ci * g.ti + t0 + kk] : 0.0f;
+  }
+}
+
+void windows(float* win, const float* xb, const Geo& g) {
+  switch (g.k) {
+    case 1: return windows_k<1>(win, xb, g);
+    case 3: return windows_k<3>(win, xb, g);
+    case 5: return windows_k<5>(win, xb, g);
+    default: return windows_k<0>(win, xb, g);
   }
 }
 

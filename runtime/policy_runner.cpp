@@ -33,7 +33,7 @@ struct PolicyRunner::Impl {
   models::NoiseScheduler         sched;
   std::vector<float>             x, next, noise;
 
-  Impl(const std::filesystem::path& path, int b, int threads, bool use_ema)
+  Impl(const std::filesystem::path& path, int b, int threads, bool use_ema, bool split)
       : batch(b), par(threads), sched(models::NoiseSchedulerConfig{}) {
     LOOM_CHECK(b >= 1, "policy batch must be >= 1, got {}", b);
     const auto file = graph::read_safetensors(path);
@@ -62,7 +62,7 @@ struct PolicyRunner::Impl {
         std::copy(t->data.begin(), t->data.end(), e.value.data());
       }
     };
-    split_film = models::samples_with_film_split(cfg);
+    split_film = split && models::samples_with_film_split(cfg);
     enc        = models::build_obs_encoder(g_enc, cfg, b);
     graph::Tensor enc_out = enc.cond;
     if (split_film) enc_out = obs_film = models::cond_unet1d_obs_film(graph::Scope(g_enc), enc.cond, cfg.unet);
@@ -124,8 +124,8 @@ struct PolicyRunner::Impl {
   }
 };
 
-PolicyRunner::PolicyRunner(const std::filesystem::path& checkpoint, int batch, int threads, bool use_ema)
-    : impl_(std::make_unique<Impl>(checkpoint, batch, threads, use_ema)) {}
+PolicyRunner::PolicyRunner(const std::filesystem::path& checkpoint, int batch, int threads, bool use_ema, bool split_film)
+    : impl_(std::make_unique<Impl>(checkpoint, batch, threads, use_ema, split_film)) {}
 PolicyRunner::~PolicyRunner() = default;
 
 const models::PolicyConfig& PolicyRunner::config() const { return impl_->cfg; }

@@ -26,8 +26,12 @@ struct ObsHistory {
 class PolicyRunner {
  public:
   // Loads `checkpoint` (a loom training checkpoint) for `batch` envs; use_ema picks the EMA
-  // weights when the checkpoint has them (evaluation default, as DP).
-  PolicyRunner(const std::filesystem::path& checkpoint, int batch, int threads, bool use_ema = true);
+  // weights when the checkpoint has them (evaluation default, as DP). split_film: U-Net policies
+  // sample with the FiLM terms split off the trunk (models/cond_unet1d.h; the same actions to
+  // rounding, without the FiLM weights streamed at every step); false runs the whole denoiser
+  // per step, as training records it (for checking the split).
+  PolicyRunner(const std::filesystem::path& checkpoint, int batch, int threads, bool use_ema = true,
+               bool split_film = true);
   ~PolicyRunner();
 
   const models::PolicyConfig& config() const;

@@ -151,6 +151,27 @@ TEST(PolicyEval, TrainedCheckpointRunsDeterministically) {
   }
 }
 
+// The U-Net's FiLM split (models/cond_unet1d.h) samples the actions of the whole denoiser, to
+// rounding: DDPM and DDIM, the same observations and seeds, over several calls.
+TEST(PolicyEval, FilmSplitSamplesTheWholeDenoisersActions) {
+  const auto dir = test::scratch_dir();
+  train_policy(tiny_policy(), tiny_train(), first_demos(10), dir, false);
+  PolicyRunner split(dir / "checkpoint.safetensors", 3, 2), whole(dir / "checkpoint.safetensors", 3, 2, true, false);
+  const TrainingData demo = first_demos(1);  // observations of its first 6 steps, 2 per env
+  std::vector<float> obs(demo.obs.begin(), demo.obs.begin() + 3 * 2 * 20);
+  for (const char* sampler : {"ddpm", "ddim"}) {
+    split.set_sampler(sampler, sampler == std::string("ddpm") ? 100 : 10);
+    whole.set_sampler(sampler, sampler == std::string("ddpm") ? 100 : 10);
+    for (std::uint64_t call = 0; call < 3; ++call) {
+      std::vector<float> a(3 * 8 * 2), b(a.size());
+      split.act(obs, a, 7, call);
+      whole.act(obs, b, 7, call);
+      for (std::size_t i = 0; i < a.size(); ++i) EXPECT_NEAR(a[i], b[i], 1e-3) << sampler << " call " << call << " value " << i;
+      EXPECT_NE(a, std::vector<float>(a.size(), 0.0f));
+    }
+  }
+}
+
 // Replaying the first demonstrations' actions through the evaluator: the observation history it
 // hands the policy is the recorded one, and each episode's score is the max reward of the
 // recorded states (computed here from the recorded block poses with the reward function).
