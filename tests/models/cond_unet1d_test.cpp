@@ -77,27 +77,37 @@ namespace loom::models {
 namespace {
 
 // tests/golden/unet_small.safetensors: weights of a PyTorch replica of DP's module tree (written
-// by tests/golden/make_golden.py), its inputs and its output.
-TEST(CondUnet1d, ForwardMatchesTorchReplicaGolden) {
-  const graph::SafetensorsFile f = graph::read_safetensors(std::string(LOOM_GOLDEN_DIR) + "/unet_small.safetensors");
-  ASSERT_EQ(f.metadata.at("magic"), "loom-golden-v1") << "HINT: rerun tests/golden/make_golden.py";
+// by tests/golden/make_golden.py), its inputs and its output; the replica's configuration.
+graph::SafetensorsFile golden() { return graph::read_safetensors(std::string(LOOM_GOLDEN_DIR) + "/unet_small.safetensors"); }
+CondUnet1dConfig       golden_config() {
   CondUnet1dConfig cfg;
   cfg.global_cond_dim = 6;
   cfg.step_embed_dim  = 16;
   cfg.down_dims       = {8, 16, 32};
-
-  graph::Graph        g;
-  const graph::Tensor sample = g.input("sample", {2, 16, 2}), t = g.input("t", {2}), cond = g.input("cond", {2, 6});
-  const graph::Tensor y      = cond_unet1d(graph::Scope(g), sample, t, cond, cfg);
-  graph::ParamStore   ps;
-  int                 loaded = 0;
+  return cfg;
+}
+// every golden tensor that is not an input, gradient or output, as a parameter: how many
+int add_golden_params(const graph::SafetensorsFile& f, graph::ParamStore& ps) {
+  int loaded = 0;
   for (const graph::SafeTensor& st : f.tensors) {
     if (st.name.rfind("input.", 0) == 0 || st.name.rfind("grad.", 0) == 0 || st.name == "output" || st.name == "loss") continue;
     auto& e = ps.add(st.name, st.shape);
     std::memcpy(e.value.data(), st.data.data(), st.data.size() * 4);
     ++loaded;
   }
-  EXPECT_EQ(loaded, static_cast<int>(g.params().size())) << "every torch tensor is a loom parameter";
+  return loaded;
+}
+
+TEST(CondUnet1d, ForwardMatchesTorchReplicaGolden) {
+  const graph::SafetensorsFile f = golden();
+  ASSERT_EQ(f.metadata.at("magic"), "loom-golden-v1") << "HINT: rerun tests/golden/make_golden.py";
+  const CondUnet1dConfig cfg = golden_config();
+
+  graph::Graph        g;
+  const graph::Tensor sample = g.input("sample", {2, 16, 2}), t = g.input("t", {2}), cond = g.input("cond", {2, 6});
+  const graph::Tensor y      = cond_unet1d(graph::Scope(g), sample, t, cond, cfg);
+  graph::ParamStore   ps;
+  EXPECT_EQ(add_golden_params(f, ps), static_cast<int>(g.params().size())) << "every torch tensor is a loom parameter";
   graph::Program p(g, {y}, ps);
   for (auto [name, dst] : {std::pair{"input.sample", sample}, std::pair{"input.timestep", t}, std::pair{"input.global_cond", cond}}) {
     const auto src = f.find(name)->data;
@@ -115,11 +125,8 @@ TEST(CondUnet1d, ForwardMatchesTorchReplicaGolden) {
 }
 
 TEST(CondUnet1d, GradientsMatchTorchReplicaGolden) {
-  const graph::SafetensorsFile f = graph::read_safetensors(std::string(LOOM_GOLDEN_DIR) + "/unet_small.safetensors");
-  CondUnet1dConfig             cfg;
-  cfg.global_cond_dim = 6;
-  cfg.step_embed_dim  = 16;
-  cfg.down_dims       = {8, 16, 32};
+  const graph::SafetensorsFile f   = golden();
+  const CondUnet1dConfig       cfg = golden_config();
   graph::Graph        g;
   const graph::Tensor sample = g.input("sample", {2, 16, 2}), t = g.input("t", {2}), cond = g.input("cond", {2, 6});
   const graph::Tensor target = g.input("target", {2, 16, 2});
@@ -159,27 +166,14 @@ TEST(CondUnet1d, GradientsMatchTorchReplicaGolden) {
   }
 }
 
-}  // namespace
-}  // namespace loom::models
-
-namespace loom::models {
-namespace {
-
 // Sampling's split (cond_unet1d.h): the FiLM step terms from the timesteps, the observation terms
 // from the condition, the trunk on their sum -- the PyTorch replica's output to the forward
 // test's tolerance, from the same golden weights and inputs.
 TEST(CondUnet1d, SplitFilmSamplingMatchesTorchReplicaGolden) {
-  const graph::SafetensorsFile f = graph::read_safetensors(std::string(LOOM_GOLDEN_DIR) + "/unet_small.safetensors");
-  CondUnet1dConfig             cfg;
-  cfg.global_cond_dim = 6;
-  cfg.step_embed_dim  = 16;
-  cfg.down_dims       = {8, 16, 32};
+  const graph::SafetensorsFile f   = golden();
+  const CondUnet1dConfig       cfg = golden_config();
   graph::ParamStore ps;
-  for (const graph::SafeTensor& st : f.tensors) {
-    if (st.name.rfind("input.", 0) == 0 || st.name.rfind("grad.", 0) == 0 || st.name == "output" || st.name == "loss") continue;
-    auto& e = ps.add(st.name, st.shape);
-    std::memcpy(e.value.data(), st.data.data(), st.data.size() * 4);
-  }
+  add_golden_params(f, ps);
   const std::int64_t w = film_width(cfg);
   ASSERT_EQ(w, 2 * (8 + 8 + 16 + 16 + 32 + 32 + 32 + 32 + 16 + 16 + 8 + 8));
   auto run = [&](graph::Graph& g, graph::Tensor in, const char* golden, graph::Tensor out) {
