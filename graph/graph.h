@@ -40,6 +40,11 @@ struct KernelCtx {
   std::int64_t        scratch_floats;
   float*              shared;    // scratch shared by all workers of this node (OpDef::shared_scratch)
   const Parallel&     par;
+  // Programs compiled with frozen parameters (CompileOptions::frozen_params): the node's cache
+  // (OpDef::cache floats; nullptr otherwise), kept across runs, and whether an earlier run of
+  // this program filled it. What a kernel keeps there may depend on parameters only.
+  float*              cache       = nullptr;
+  bool                cache_valid = false;
 };
 
 using KernelFn   = void (*)(const KernelCtx&);
@@ -55,6 +60,8 @@ struct OpDef {
   ScratchFn   scratch  = nullptr;  // per-worker scratch floats the fast kernel needs
   bool        view     = false;    // output aliases input 0's memory (reshape): no kernel runs
   ScratchFn   shared_scratch = nullptr;  // floats of scratch shared by the node's workers
+  ScratchFn   cache = nullptr;  // floats of data derived from parameter inputs alone (e.g. transformed
+                                // weights) that a frozen-parameter program keeps across runs; 0: none
 };
 
 // How a parameter is filled when a ParamStore is initialised (PyTorch's default inits).

@@ -42,11 +42,24 @@ Program::Program(Graph& g, const std::vector<Tensor>& outputs, ParamStore& param
     }
   }
 
+  std::vector<std::int64_t> cache_offset(static_cast<std::size_t>(n), -1);
+  std::int64_t              cache_floats = 0;
+  for (int i = 0; opt.frozen_params && i < n; ++i) {
+    const Node& node = g.node(i);
+    if (!live[static_cast<std::size_t>(i)] || node.is_leaf() || node.op->cache == nullptr) continue;
+    const std::int64_t f = node.op->cache(g, node);
+    if (f <= 0) continue;
+    cache_offset[static_cast<std::size_t>(i)] = cache_floats;
+    cache_floats += (f + 15) / 16 * 16;  // 64-byte aligned
+  }
+  if (cache_floats > 0) cache_ = AlignedBuffer(cache_floats);
+
   for (int i = 0; i < n; ++i) {
     const Node& node = g.node(i);
     if (!live[static_cast<std::size_t>(i)] || node.is_leaf() || node.op->view) continue;
     Step s{i, static_cast<std::int64_t>(in_ptr_.size()), data_[static_cast<std::size_t>(i)], nullptr,
-           plan_.scratch_floats[static_cast<std::size_t>(i)], nullptr};
+           plan_.scratch_floats[static_cast<std::size_t>(i)], nullptr,
+           cache_offset[static_cast<std::size_t>(i)] >= 0 ? cache_.data() + cache_offset[static_cast<std::size_t>(i)] : nullptr};
     if (plan_.scratch_offset[static_cast<std::size_t>(i)] != MemoryPlan::kNone) {
       s.scratch = arena_.data() + plan_.scratch_offset[static_cast<std::size_t>(i)];
       s.shared  = s.scratch + s.scratch_floats * workers_;
@@ -57,6 +70,7 @@ Program::Program(Graph& g, const std::vector<Tensor>& outputs, ParamStore& param
     }
     steps_.push_back(s);
   }
+  cache_valid_.assign(steps_.size(), false);
 }
 
 float* Program::data_of(int node) const {
@@ -92,15 +106,18 @@ void Program::run(const Parallel& par, bool reference) {
   for (std::size_t k = 0; k < steps_.size(); ++k) {
     const Step& s    = steps_[k];
     const Node& node = g_.node(s.node);
+    const bool  cached = !reference && s.cache != nullptr;  // reference kernels keep nothing
     KernelCtx   ctx{node,    in_ptr_.data() + s.in_begin, in_shape_.data() + s.in_begin, s.out, s.scratch,
-                  s.scratch_floats, s.shared, reference ? static_cast<const Parallel&>(serial) : par};
+                  s.scratch_floats, s.shared, reference ? static_cast<const Parallel&>(serial) : par,
+                  cached ? s.cache : nullptr, cached && cache_valid_[k]};
     if (!profiling_) {
       (reference ? node.op->forward_ref : node.op->forward)(ctx);
-      continue;
+    } else {
+      const auto t0 = std::chrono::steady_clock::now();
+      (reference ? node.op->forward_ref : node.op->forward)(ctx);
+      step_seconds_[k] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     }
-    const auto t0 = std::chrono::steady_clock::now();
-    (reference ? node.op->forward_ref : node.op->forward)(ctx);
-    step_seconds_[k] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (cached) cache_valid_[k] = true;
   }
   if (profiling_) ++profiled_runs_;
 }

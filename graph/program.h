@@ -23,7 +23,10 @@
 namespace loom::graph {
 
 struct CompileOptions {
-  int workers = 1;  // the largest Parallel::workers() the program will be run with
+  int  workers       = 1;      // the largest Parallel::workers() the program will be run with
+  bool frozen_params = false;  // parameters do not change between runs (sampling): ops may keep
+                               // data derived from them (OpDef::cache) from the first run on;
+                               // after changing parameters, call invalidate_caches()
 };
 
 class Program {
@@ -37,6 +40,8 @@ class Program {
   std::span<const float> value(Tensor t) const;          // an output or input, valid after run()
 
   void run(const Parallel& par, bool reference = false);
+  // Frozen-parameter programs: the next run recomputes what ops keep from the parameters.
+  void invalidate_caches() { std::fill(cache_valid_.begin(), cache_valid_.end(), false); }
 
   // Per-op wall time of the runs made while profiling is on (the profiler's raw data).
   struct OpTime {
@@ -60,12 +65,15 @@ class Program {
     float*       scratch;
     std::int64_t scratch_floats;
     float*       shared;
+    float*       cache;  // frozen-parameter programs: OpDef::cache's buffer, else nullptr
   };
   float* data_of(int node) const;
 
   Graph&                    g_;
   MemoryPlan                plan_;
   AlignedBuffer             arena_;
+  AlignedBuffer             cache_;        // frozen_params: every node's OpDef::cache, back to back
+  std::vector<bool>         cache_valid_;  // per step
   std::vector<bool>         output_;   // per node: kept to the end of a run
   std::vector<float*>       data_;      // per node: where its values live (nullptr if not compiled)
   std::vector<Step>         steps_;

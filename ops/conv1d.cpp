@@ -207,6 +207,13 @@ std::int64_t conv1d_scratch(const graph::Graph& gr, const graph::Node& n) {
   if (conv1d_as_dots(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>()))) return 0;
   return (w[1] * w[2] + w[0]) * kBatchChunk * n.shape[2];  // cols + Y of one chunk
 }
+// Frozen-parameter programs keep a Winograd forward's transformed weights across runs (sampling
+// at batch 4 and up: every denoising step would otherwise transform the same weights again).
+std::int64_t conv1d_cache(const graph::Graph& gr, const graph::Node& n) {
+  if (!gr.node(n.inputs[1]).is_param()) return 0;
+  const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
+  return wg ? winograd::forward_shared(*wg) : 0;
+}
 std::int64_t conv1d_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
   if (const auto wg = winograd_forward(g)) return winograd::forward_shared(*wg);
@@ -306,6 +313,11 @@ std::int64_t conv1d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   return (w[1] * w[2] + w[0]) * kBatchChunk * gr.node(n.inputs[0]).shape[2];
 }
 
+std::int64_t conv1d_dx_cache(const graph::Graph& gr, const graph::Node& n) {  // as conv1d_cache
+  if (!gr.node(n.inputs[1]).is_param()) return 0;
+  const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
+  return wg ? winograd::forward_shared(*wg) : 0;
+}
 std::int64_t conv1d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
   const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
   return wg ? winograd::forward_shared(*wg) : 0;
@@ -465,9 +477,10 @@ Tensor conv_transpose1d(const graph::Scope& s, Tensor x, int out, int k, const C
   return y;
 }
 
-const graph::OpDef conv1d_op    = {"conv1d", conv1d_ref, conv1d_fast, conv1d_backward, conv1d_scratch, false, conv1d_shared};
+const graph::OpDef conv1d_op    = {"conv1d", conv1d_ref, conv1d_fast, conv1d_backward, conv1d_scratch, false, conv1d_shared,
+                                   conv1d_cache};
 const graph::OpDef conv1d_dx_op = {"conv1d_dx", conv1d_dx_ref, conv1d_dx_fast, conv1d_dx_backward, conv1d_dx_scratch,
-                                   false, conv1d_dx_shared};
+                                   false, conv1d_dx_shared, conv1d_dx_cache};
 const graph::OpDef conv1d_dw_op = {"conv1d_dw", conv1d_dw_ref, conv1d_dw_fast, conv1d_dw_backward, conv1d_dw_scratch,
                                    false, conv1d_dw_shared};
 

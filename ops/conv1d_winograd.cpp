@@ -85,9 +85,10 @@ void forward_k(const Conv1dGeo& g, const float* x, const float* w, bool flipped,
   constexpr int      N     = kTile + K - 1;
   const std::int64_t tiles = g.tiles(), co = g.co, ci = g.ci, rows = chunk_rows(g), span = tiles * kTile + g.k - 1;
   float*             ut    = s.shared;  // [n][ci][co]
-  s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform<K>(g, w, flipped, blk * kOBlock, ut);
-  });
+  if (!s.weights_ready)
+    s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+      for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform<K>(g, w, flipped, blk * kOBlock, ut);
+    });
   s.par.for_range((g.b + rows - 1) / rows, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* buf = s.worker + worker * s.worker_floats;   // xt [span][ci] or yt [tiles*4][co]
     float* vt  = buf + span * std::max(ci, co);         // [n][cc][ci]

@@ -60,12 +60,18 @@ std::int64_t weight_grad_shared(const Conv1dGeo& g);
 std::int64_t weight_grad_worker_floats(const Conv1dGeo& g);
 
 // the kernel context's scratch (graph::KernelCtx): worker w's floats start at worker + w * worker_floats
+// shared: the transformed weights of the forward (or the weight gradient's shared scratch); with a
+// frozen-parameter program's cache (graph::KernelCtx::cache) the transformed weights live there,
+// and weights_ready says an earlier run computed them.
 struct Scratch {
   float*                 shared;
   float*                 worker;
   std::int64_t           worker_floats;
   const graph::Parallel& par;
-  static Scratch of(const graph::KernelCtx& c) { return {c.shared, c.scratch, c.scratch_floats, c.par}; }
+  bool                   weights_ready = false;
+  static Scratch of(const graph::KernelCtx& c) {
+    return {c.cache != nullptr ? c.cache : c.shared, c.scratch, c.scratch_floats, c.par, c.cache != nullptr && c.cache_valid};
+  }
 };
 
 // y [b, co, to] = conv(x [b, ci, ti], w) (+ bias [co]). w is [co, ci, k] (flipped = false), or

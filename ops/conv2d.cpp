@@ -179,6 +179,13 @@ std::int64_t conv2d_scratch(const graph::Graph& gr, const graph::Node& n) {
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
 }
+// Frozen-parameter programs keep a Winograd pass's transformed weights across runs (the image
+// encoder of sampling transforms the same weights at every call otherwise).
+std::int64_t conv2d_cache(const graph::Graph& gr, const graph::Node& n) {
+  if (!gr.node(n.inputs[1]).is_param()) return 0;
+  const auto wg = winograd_forward(conv2d_geo(gr, n));
+  return wg ? winograd2d::forward_shared(*wg) : 0;
+}
 std::int64_t conv2d_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_geo(gr, n);
   if (const auto wg = winograd_forward(g)) return winograd2d::forward_shared(*wg);
@@ -258,6 +265,11 @@ std::int64_t conv2d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
   if (use_dnnl(g)) return dnnl_conv::worker_scratch_floats(dnnl_conv::Pass::backward_data, dnnl_geo(g));
   const std::int64_t nb = chunk_images(g);
   return nb == 1 ? (pointwise(g) ? 0 : g.cik() * g.hw()) : (g.cik() + g.co) * nb * g.hw();
+}
+std::int64_t conv2d_dx_cache(const graph::Graph& gr, const graph::Node& n) {  // as conv2d_cache
+  if (!gr.node(n.inputs[1]).is_param()) return 0;
+  const auto wg = winograd_adjoint(conv2d_dx_geo(gr, n));
+  return wg ? winograd2d::forward_shared(*wg) : 0;
 }
 std::int64_t conv2d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = conv2d_dx_geo(gr, n);
@@ -421,9 +433,10 @@ Tensor conv2d(const graph::Scope& s, Tensor x, int out, int k, const Conv2dDef& 
   return y;
 }
 
-const graph::OpDef conv2d_op    = {"conv2d", conv2d_ref, conv2d_fast, conv2d_backward, conv2d_scratch, false, conv2d_shared};
+const graph::OpDef conv2d_op    = {"conv2d", conv2d_ref, conv2d_fast, conv2d_backward, conv2d_scratch, false, conv2d_shared,
+                                   conv2d_cache};
 const graph::OpDef conv2d_dx_op = {"conv2d_dx", conv2d_dx_ref, conv2d_dx_fast, conv2d_dx_backward, conv2d_dx_scratch,
-                                   false, conv2d_dx_shared};
+                                   false, conv2d_dx_shared, conv2d_dx_cache};
 const graph::OpDef conv2d_dw_op = {"conv2d_dw", conv2d_dw_ref, conv2d_dw_fast, conv2d_dw_backward, conv2d_dw_scratch,
                                    false, conv2d_dw_shared};
 

@@ -123,9 +123,10 @@ std::int64_t weight_grad_worker_floats(const Conv2dGeo& g) {
 void forward(const Conv2dGeo& g, const float* x, const float* w, bool flipped, float* y, const Scratch& s) {
   const std::int64_t tiles = g.tiles(), co = g.co, ci = g.ci, imgs = chunk_images(g), yw = 2 * g.tw();
   float*             ut = s.shared;  // [16][ci][co]
-  s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
-    for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform(g, w, flipped, blk * kOBlock, ut);
-  });
+  if (!s.weights_ready)
+    s.par.for_range((co + kOBlock - 1) / kOBlock, 1, [&](std::int64_t lo, std::int64_t hi, int) {
+      for (std::int64_t blk = lo; blk < hi; ++blk) weight_transform(g, w, flipped, blk * kOBlock, ut);
+    });
   s.par.for_range((g.b + imgs - 1) / imgs, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* buf = s.worker + worker * s.worker_floats;  // xt or yt
     float* tmp = buf + image_floats(g);                 // [16][max(ci, co)]

@@ -68,8 +68,9 @@ struct PolicyRunner::Impl {
     if (split_film) enc_out = obs_film = models::cond_unet1d_obs_film(graph::Scope(g_enc), enc.cond, cfg.unet);
     g_enc.mark_output(enc_out);
     load(ps_enc, g_enc);
+    // the weights are fixed from here on: kernels may keep what they derive from them
     prog_enc = std::make_unique<graph::Program>(g_enc, std::vector<graph::Tensor>{enc_out}, ps_enc,
-                                                graph::CompileOptions{.workers = threads});
+                                                graph::CompileOptions{.workers = threads, .frozen_params = true});
     feeder = std::make_unique<ObsFeeder>(cfg, enc, norm.fields());
     rows.resize(static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.n_obs_steps));
     for (std::size_t i = 0; i < rows.size(); ++i) rows[i] = static_cast<std::int64_t>(i);
@@ -87,7 +88,7 @@ struct PolicyRunner::Impl {
     g.mark_output(eps_hat);
     load(ps, g);
     prog = std::make_unique<graph::Program>(g, std::vector<graph::Tensor>{eps_hat}, ps,
-                                            graph::CompileOptions{.workers = threads});
+                                            graph::CompileOptions{.workers = threads, .frozen_params = true});
     const std::size_t n = static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.horizon * cfg.action_dim);
     x.resize(n);
     next.resize(n);

@@ -258,7 +258,7 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
     const graph::Tensor eps = models::cond_unet1d_trunk(graph::Scope(g), x, film, cfg);
     graph::ParamStore   ps;
     ps.init_from(g, 1);
-    graph::Program      p(g, {eps}, ps, {.workers = par.workers()});
+    graph::Program      p(g, {eps}, ps, {.workers = par.workers(), .frozen_params = true});
     graph::Rng          rng(4);
     // per call: images -> the encoder -> cond (image models), or cond as an input; -> observation terms
     graph::Graph               og;
@@ -269,7 +269,7 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
     const graph::Tensor obs_film = models::cond_unet1d_obs_film(graph::Scope(og), cond, cfg);
     graph::ParamStore   ops_store;
     ops_store.init_from(og, 1);
-    graph::Program obs(og, {obs_film}, ops_store, {.workers = par.workers()});
+    graph::Program obs(og, {obs_film}, ops_store, {.workers = par.workers(), .frozen_params = true});
     for (const graph::Tensor& in : obs_inputs)
       for (float& v : obs.input(in)) v = rng.uniform(-1, 1);
     const std::size_t  n = static_cast<std::size_t>(x.numel());

@@ -3,6 +3,7 @@
 
 #include "graph/program.h"
 #include "ops/conv1d_winograd.h"
+#include "ops/conv2d_winograd.h"
 #include "ops/ops.h"
 #include "tests/ops/golden.h"
 #include "tests/ops/op_harness.h"
@@ -206,6 +207,44 @@ TEST(Conv1d, ShapeErrorNamesOpAndScope) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("at down_modules.1"), std::string::npos) << e.what();
   }
+}
+
+}  // namespace
+}  // namespace loom::test
+
+namespace loom::test {
+namespace {
+
+// Programs compiled with frozen parameters keep the Winograd passes' transformed weights across
+// runs (graph::CompileOptions::frozen_params): the same bits as an ordinary program on new inputs;
+// stale once the weights change, until invalidate_caches().
+TEST(Conv1d, FrozenProgramsKeepTheTransformedWeights) {
+  graph::Graph g;
+  const Tensor x = g.input("x", {16, 8, 16}), dy = g.input("dy", {16, 12, 16}), x2 = g.input("x2", {2, 4, 8, 8});
+  const Tensor w  = g.param("w", {12, 8, 5}, graph::ParamInit::uniform(0.3f));
+  const Tensor wt = g.param("wt", {12, 8, 5}, graph::ParamInit::uniform(0.3f));
+  const Tensor w2 = g.param("w2", {6, 4, 3, 3}, graph::ParamInit::uniform(0.3f));
+  ASSERT_TRUE(ops::winograd::applies(16, 16, 5, 1, 2));         // conv1d and conv1d_dx (pad 4 - 2)
+  ASSERT_TRUE(ops::winograd2d::applies(2, 8, 8, 3, 3, 1, 1));   // conv2d
+  const std::vector<Tensor> outs{ops::conv1d(x, w, 1, 2), ops::conv1d_dx(dy, wt, 16, 1, 2), ops::conv2d(x2, w2, 1, 1)};
+  graph::ParamStore ps;
+  ps.init_from(g, 3);
+  graph::Program plain(g, outs, ps), frozen(g, outs, ps, {.frozen_params = true});
+  auto run = [&](graph::Program& p, std::uint64_t seed) {
+    std::uint64_t i = 0;
+    for (const Tensor& in : {x, dy, x2}) fill_uniform(p.input(in), seed, i++, -1, 1);
+    p.run(graph::SerialParallel{});
+    std::vector<std::vector<float>> vals;
+    for (const Tensor& o : outs) vals.emplace_back(p.value(o).begin(), p.value(o).end());
+    return vals;
+  };
+  for (std::uint64_t seed = 1; seed <= 3; ++seed) EXPECT_EQ(run(frozen, seed), run(plain, seed)) << "run " << seed;
+  for (const char* name : {"w", "wt", "w2"})
+    for (float& v : ps.at(name).value.span()) v *= 2.0f;
+  const auto stale = run(frozen, 4), fresh = run(plain, 4);
+  for (std::size_t k = 0; k < outs.size(); ++k) EXPECT_NE(stale[k], fresh[k]) << "output " << k << " kept its transformed weights";
+  frozen.invalidate_caches();
+  EXPECT_EQ(run(frozen, 5), run(plain, 5));
 }
 
 }  // namespace
