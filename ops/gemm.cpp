@@ -120,7 +120,7 @@ bool sgemm_xsmm(bool ta, std::int64_t m, std::int64_t n, std::int64_t k, const f
 
 // ---- dots_nt: an MI x NJ tile of dot products ----------------------------------------------
 
-constexpr int kDotLanes    = 16;
+constexpr int kDotLanes    = 16;  // AVX-512 and portable sums (the AVX2 tile sums 8 lanes)
 constexpr int kDotPrefetch = 64;  // floats (4 cache lines); 128 as good, 256+ worse (results.md)
 
 using DotTile = void (*)(std::int64_t k, const float* a, std::int64_t lda, const float* b, std::int64_t ldb, float* c,
