@@ -5,6 +5,8 @@
 #include <cmath>
 #include <functional>
 
+#include "common/error.h"
+#include "graph/program.h"
 #include "ops/ops.h"
 
 namespace loom::models {
@@ -121,12 +123,28 @@ std::pair<Tensor, Tensor> cond_encoder_params(const Scope& block, int film, std:
   return {lin.param("weight", {film, in}, graph::ParamInit::uniform(bound)), lin.param("bias", {film}, graph::ParamInit::uniform(bound))};
 }
 
+// DP's cond_encoder on the whole condition [B, D + G]: Mish -> Linear -> [B, film]
+FilmOf film_of_cond(Tensor cond, const CondUnet1dConfig& cfg) {
+  return [cond, &cfg](const Scope& block, int out) {
+    return ops::linear(block / "cond_encoder" / 1, ops::mish(cond), film_width_of(out, cfg));
+  };
+}
+
+// Every block's cond_encoder weights times in [N, D + G] (+ its bias), concatenated: [N, film_width]
+Tensor film_terms(const Scope& s, Tensor in, const CondUnet1dConfig& cfg, bool with_bias) {
+  std::vector<Tensor> parts;
+  for (const FilmBlock& fb : film_blocks(cfg)) {
+    const auto [w, bias] = cond_encoder_params(Scope(s.graph(), s.name(fb.path)), fb.width, in.dim(1));
+    const Tensor t       = ops::matmul(in, w, false, true);  // [N, film]
+    parts.push_back(with_bias ? ops::add(t, bias) : t);
+  }
+  return ops::concat(parts, 1);
+}
+
 }  // namespace
 
 Tensor cond_res_block(const Scope& s, Tensor x, Tensor cond, int out, const CondUnet1dConfig& cfg) {
-  return res_block(s, x, out, cfg, [&](const Scope& block, int o) {
-    return ops::linear(block / "cond_encoder" / 1, ops::mish(cond), film_width_of(o, cfg));  // Mish -> Linear
-  });
+  return res_block(s, x, out, cfg, film_of_cond(cond, cfg));
 }
 
 Tensor cond_unet1d(const Scope& s, Tensor sample, Tensor timestep, Tensor global_cond, const CondUnet1dConfig& cfg) {
@@ -138,9 +156,7 @@ Tensor cond_unet1d(const Scope& s, Tensor sample, Tensor timestep, Tensor global
   if (!(global_cond.shape() == graph::Shape{b, cfg.global_cond_dim}))
     g.fail("cond_unet1d", "global_cond must be [{}, {}], got {}", b, cfg.global_cond_dim, global_cond.shape().str());
   const Tensor cond = ops::concat({step_embedding(s, timestep, cfg.step_embed_dim), global_cond}, 1);  // [B, D + G]
-  return unet_body(s, sample, cfg, [&](const Scope& block, int out) {
-    return ops::linear(block / "cond_encoder" / 1, ops::mish(cond), film_width_of(out, cfg));  // [B, film]
-  });
+  return unet_body(s, sample, cfg, film_of_cond(cond, cfg));
 }
 
 std::vector<FilmBlock> film_blocks(const CondUnet1dConfig& cfg) {
@@ -166,12 +182,7 @@ Tensor cond_unet1d_step_film(const Scope& s, Tensor timestep, const CondUnet1dCo
   // exact zeros)
   const int    d   = cfg.step_embed_dim;
   const Tensor emb = ops::concat({ops::mish(step_embedding(s, timestep, d)), ops::full(g, {timestep.dim(0), cfg.global_cond_dim}, 0.0f)}, 1);  // [N, D + G]
-  std::vector<Tensor> parts;
-  for (const FilmBlock& fb : film_blocks(cfg)) {
-    const auto [w, bias] = cond_encoder_params(Scope(g, s.name(fb.path)), fb.width, d + cfg.global_cond_dim);
-    parts.push_back(ops::matmul(emb, w, false, true));  // [N, film]
-  }
-  return ops::concat(parts, 1);  // [N, film_width]
+  return film_terms(s, emb, cfg, /*with_bias=*/false);  // [N, film_width]
 }
 
 Tensor cond_unet1d_obs_film(const Scope& s, Tensor global_cond, const CondUnet1dConfig& cfg) {
@@ -181,12 +192,29 @@ Tensor cond_unet1d_obs_film(const Scope& s, Tensor global_cond, const CondUnet1d
     g.fail("cond_unet1d_obs_film", "global_cond must be [B, {}], got {}", cfg.global_cond_dim, global_cond.shape().str());
   const int    d    = cfg.step_embed_dim;
   const Tensor cond = ops::concat({ops::full(g, {global_cond.dim(0), d}, 0.0f), ops::mish(global_cond)}, 1);  // [0, Mish(g)]: [B, D + G]
-  std::vector<Tensor> parts;
-  for (const FilmBlock& fb : film_blocks(cfg)) {
-    const auto [w, bias] = cond_encoder_params(Scope(g, s.name(fb.path)), fb.width, d + cfg.global_cond_dim);
-    parts.push_back(ops::add(ops::matmul(cond, w, false, true), bias));  // [B, film]
-  }
-  return ops::concat(parts, 1);  // [B, film_width]
+  return film_terms(s, cond, cfg, /*with_bias=*/true);  // [B, film_width]
+}
+
+std::vector<float> step_film_table(const CondUnet1dConfig& cfg, int n, const LoadParams& load, const graph::Parallel& par) {
+  graph::Graph        g;
+  graph::ParamStore   ps;
+  const Tensor        t = g.input("timestep", {n});
+  const Tensor        f = cond_unet1d_step_film(Scope(g), t, cfg);  // [n, W]
+  load(ps, g);
+  graph::Program      p(g, {f}, ps, graph::CompileOptions{.workers = par.workers()});
+  const auto          ts = p.input(t);
+  for (int i = 0; i < n; ++i) ts[static_cast<std::size_t>(i)] = static_cast<float>(i);
+  p.run(par);
+  return {p.value(f).begin(), p.value(f).end()};
+}
+
+void sum_film(std::span<const float> table, std::int64_t width, int t, std::span<const float> obs, std::span<float> film) {
+  const auto w = static_cast<std::size_t>(width);
+  LOOM_CHECK(w > 0 && obs.size() == film.size() && film.size() % w == 0, "sum_film: {} observation terms for {} FiLM values of width {}",
+             obs.size(), film.size(), width);
+  LOOM_CHECK(t >= 0 && static_cast<std::size_t>(t) < table.size() / w, "sum_film: timestep {} outside the table's [0, {})", t, table.size() / w);
+  const float* st = table.data() + static_cast<std::size_t>(t) * w;
+  for (std::size_t e = 0; e < film.size(); ++e) film[e] = st[e % w] + obs[e];
 }
 
 Tensor cond_unet1d_trunk(const Scope& s, Tensor sample, Tensor film, const CondUnet1dConfig& cfg) {

@@ -13,10 +13,14 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
+#include <span>
 #include <string>
 #include <vector>
 
 #include "graph/graph.h"
+#include "graph/parallel.h"
+#include "graph/param_store.h"
 #include "graph/scope.h"
 
 namespace loom::models {
@@ -64,6 +68,13 @@ std::int64_t           film_width(const CondUnet1dConfig& cfg);   // sum of the 
 graph::Tensor cond_unet1d_step_film(const graph::Scope& s, graph::Tensor timestep, const CondUnet1dConfig& cfg);
 // global_cond [B, G] -> W_g Mish(g) + b of every block, concatenated: [B, film_width]
 graph::Tensor cond_unet1d_obs_film(const graph::Scope& s, graph::Tensor global_cond, const CondUnet1dConfig& cfg);
+// The step terms of timesteps 0 .. n-1, [n, W], in a program of their own; `load` fills the
+// parameters of the graph it is given (from a checkpoint, or ParamStore::init_from).
+using LoadParams = std::function<void(graph::ParamStore&, graph::Graph&)>;
+std::vector<float> step_film_table(const CondUnet1dConfig& cfg, int n, const LoadParams& load, const graph::Parallel& par);
+// A denoising step's FiLM input: film [B, W] = table[t] (the step terms) + obs [B, W] (the call's
+// observation terms); a timestep outside the table or mismatched sizes are an error.
+void sum_film(std::span<const float> table, std::int64_t width, int t, std::span<const float> obs, std::span<float> film);
 // sample [B, T, input_dim], film [B, film_width] (step + observation terms) -> noise [B, T, input_dim]
 graph::Tensor cond_unet1d_trunk(const graph::Scope& s, graph::Tensor sample, graph::Tensor film,
                                 const CondUnet1dConfig& cfg);

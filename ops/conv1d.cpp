@@ -119,7 +119,8 @@ std::int64_t co_blocks(const Geo& g) {
 // (To = 16) and wherever Winograd does not serve.
 constexpr std::int64_t kDotMaxCols = 64;
 constexpr std::int64_t kDotRows    = 24;  // output channels per work item: whole 3 x 4 tiles
-bool conv1d_as_dots(const Geo& g) { return g.b * g.to < kDotMaxCols; }
+// sampling-sized: fewer than kDotMaxCols output positions (conv1d) or dy columns (conv1d_dx)
+bool sampling_sized(const Geo& g) { return g.b * g.to < kDotMaxCols; }
 
 // the windows of one batch row x_b [Ci, Ti], transposed: win [To, Ci*K], win[t][ci*K + kk] =
 // x_b[ci][t*s - p + kk], zero outside the input. K is a template argument for the U-Net's kernel
@@ -178,7 +179,7 @@ void conv1d_fast(const KernelCtx& c) {
   const std::int64_t items = (g.b + kBatchChunk - 1) / kBatchChunk * nco;
   const float*       bias  = c.node.inputs.size() > 2 ? in(c, 2) : nullptr;  // [Co]
   if (const auto wg = winograd_forward(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), false, bias, c.out, winograd::Scratch::of(c));
-  if (conv1d_as_dots(g)) return conv1d_dots(c, g);
+  if (sampling_sized(g)) return conv1d_dots(c, g);
   c.par.for_range(items, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* y   = col + cik * kBatchChunk * g.to;         // [co rows, chunk*To]
@@ -201,11 +202,10 @@ void conv1d_fast(const KernelCtx& c) {
 }
 
 std::int64_t conv1d_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Shape& w = gr.node(n.inputs[1]).shape;
-  if (const auto wg = winograd_forward(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>())))
-    return winograd::forward_worker_floats(*wg);
-  if (conv1d_as_dots(geo(gr.node(n.inputs[0]).shape, n.shape, w, n.attr<Conv1dAttrs>()))) return 0;
-  return (w[1] * w[2] + w[0]) * kBatchChunk * n.shape[2];  // cols + Y of one chunk
+  const Geo g = geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_forward(g)) return winograd::forward_worker_floats(*wg);
+  if (sampling_sized(g)) return 0;
+  return (g.ci * g.k + g.co) * kBatchChunk * g.to;  // cols + Y of one chunk
 }
 // Frozen-parameter programs keep a Winograd forward's transformed weights across runs (sampling
 // at batch 4 and up: every denoising step would otherwise transform the same weights again).
@@ -217,7 +217,7 @@ std::int64_t conv1d_cache(const graph::Graph& gr, const graph::Node& n) {
 std::int64_t conv1d_shared(const graph::Graph& gr, const graph::Node& n) {
   const Geo g = geo(gr.node(n.inputs[0]).shape, n.shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
   if (const auto wg = winograd_forward(g)) return winograd::forward_shared(*wg);
-  return conv1d_as_dots(g) ? g.b * g.to * g.ci * g.k : 0;  // the windows
+  return sampling_sized(g) ? g.b * g.to * g.ci * g.k : 0;  // the windows
 }
 
 void conv1d_backward(graph::BackwardCtx& c) {
@@ -250,22 +250,24 @@ void conv1d_dx_ref(const KernelCtx& c) {
 // Sampling's transposed convolutions (fewer than kDotMaxCols columns of dy: the U-Net's upsampling
 // at batch 1..3): per batch row and block of kDxBlockCi input channels, cols^T [To, w] = dy^T
 // [To, Co] W[:, block] -- an NN product that streams W's rows, where the whole-batch path's W^T dy
-// runs libxsmm's transposed case on one core -- then col2im of the block's channels.
+// runs libxsmm's transposed case on one core -- then col2im of the block's channels. dy^T of every
+// batch row is built once (shared scratch [B, To, Co], on the calling thread).
 constexpr std::int64_t kDxBlockCi = 16;
-bool conv1d_dx_small(const Geo& g) { return g.b * g.to < kDotMaxCols; }
 
 void conv1d_dx_small_batch(const KernelCtx& c, const Geo& g) {
   const std::int64_t cik = g.ci * g.k, nblk = (g.ci + kDxBlockCi - 1) / kDxBlockCi;
+  for (std::int64_t b = 0; b < g.b; ++b) {
+    const float* dy  = in(c, 0) + b * g.co * g.to;
+    float*       dyt = c.shared + b * g.to * g.co;
+    for (std::int64_t co = 0; co < g.co; ++co)
+      for (std::int64_t t = 0; t < g.to; ++t) dyt[t * g.co + co] = dy[co * g.to + t];
+  }
   c.par.for_range(g.b * nblk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
-    float* dyt  = c.scratch + worker * c.scratch_floats;  // [To, Co]
-    float* colt = dyt + g.to * g.co;                      // [To, kDxBlockCi*K]
+    float* colt = c.scratch + worker * c.scratch_floats;  // [To, kDxBlockCi*K]
     for (std::int64_t item = lo; item < hi; ++item) {
       const std::int64_t b = item / nblk, ci0 = item % nblk * kDxBlockCi, nci = std::min(kDxBlockCi, g.ci - ci0);
       const std::int64_t w = nci * g.k;
-      const float*       dy = in(c, 0) + b * g.co * g.to;
-      for (std::int64_t co = 0; co < g.co; ++co)
-        for (std::int64_t t = 0; t < g.to; ++t) dyt[t * g.co + co] = dy[co * g.to + t];
-      sgemm(false, false, g.to, w, g.co, 1.0f, dyt, g.co, in(c, 1) + ci0 * g.k, cik, 0.0f, colt, w);
+      sgemm(false, false, g.to, w, g.co, 1.0f, c.shared + b * g.to * g.co, g.co, in(c, 1) + ci0 * g.k, cik, 0.0f, colt, w);
       float* dx = c.out + (b * g.ci + ci0) * g.ti;  // [nci, Ti]
       std::fill(dx, dx + nci * g.ti, 0.0f);
       for (std::int64_t t = 0; t < g.to; ++t)
@@ -283,7 +285,7 @@ void conv1d_dx_fast(const KernelCtx& c) {
   const Geo          g   = geo(out_shape(c), in_shape(c, 0), in_shape(c, 1), c.node.attr<Conv1dAttrs>());
   const std::int64_t cik = g.ci * g.k;
   if (const auto wg = winograd_adjoint(g)) return winograd::forward(*wg, in(c, 0), in(c, 1), true, nullptr, c.out, winograd::Scratch::of(c));
-  if (conv1d_dx_small(g)) return conv1d_dx_small_batch(c, g);
+  if (sampling_sized(g)) return conv1d_dx_small_batch(c, g);
   c.par.for_range((g.b + kBatchChunk - 1) / kBatchChunk, 1, [&](std::int64_t lo, std::int64_t hi, int worker) {
     float* col = c.scratch + worker * c.scratch_floats;  // [Ci*K, chunk*To]
     float* dyg = col + cik * kBatchChunk * g.to;         // [Co, chunk*To]
@@ -305,12 +307,10 @@ void conv1d_dx_fast(const KernelCtx& c) {
 }
 
 std::int64_t conv1d_dx_scratch(const graph::Graph& gr, const graph::Node& n) {
-  const Shape& w = gr.node(n.inputs[1]).shape;
-  if (const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>())))
-    return winograd::forward_worker_floats(*wg);
-  const Geo g = geo(n.shape, gr.node(n.inputs[0]).shape, w, n.attr<Conv1dAttrs>());
-  if (conv1d_dx_small(g)) return g.to * (g.co + kDxBlockCi * g.k);  // dy^T + one block's cols^T
-  return (w[1] * w[2] + w[0]) * kBatchChunk * gr.node(n.inputs[0]).shape[2];
+  const Geo g = geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_adjoint(g)) return winograd::forward_worker_floats(*wg);
+  if (sampling_sized(g)) return g.to * kDxBlockCi * g.k;  // one block's cols^T
+  return (g.ci * g.k + g.co) * kBatchChunk * g.to;
 }
 
 std::int64_t conv1d_dx_cache(const graph::Graph& gr, const graph::Node& n) {  // as conv1d_cache
@@ -319,8 +319,9 @@ std::int64_t conv1d_dx_cache(const graph::Graph& gr, const graph::Node& n) {  //
   return wg ? winograd::forward_shared(*wg) : 0;
 }
 std::int64_t conv1d_dx_shared(const graph::Graph& gr, const graph::Node& n) {
-  const auto wg = winograd_adjoint(geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>()));
-  return wg ? winograd::forward_shared(*wg) : 0;
+  const Geo g = geo(n.shape, gr.node(n.inputs[0]).shape, gr.node(n.inputs[1]).shape, n.attr<Conv1dAttrs>());
+  if (const auto wg = winograd_adjoint(g)) return winograd::forward_shared(*wg);
+  return sampling_sized(g) ? g.b * g.to * g.co : 0;  // dy^T of every batch row
 }
 
 // z = A_w^T u  =>  du = A_w dz = conv1d(dz, w),  dw = conv1d_dw(u, dz)

@@ -80,7 +80,8 @@ struct PolicyRunner::Impl {
       trunk   = models::build_denoiser_trunk(g, cfg, b);
       eps_hat = trunk.eps_hat;
       film_w  = models::film_width(cfg.unet);
-      compute_step_film(load, threads);
+      // the step terms of every training timestep (DDPM and DDIM sample a subset), one batched pass
+      step_film = models::step_film_table(cfg.unet, sched.num_train_timesteps(), load, par);
     } else {
       den     = models::build_denoiser(g, cfg, b);
       eps_hat = den.eps_hat;
@@ -93,35 +94,6 @@ struct PolicyRunner::Impl {
     x.resize(n);
     next.resize(n);
     noise.resize(n);
-  }
-
-  // The step terms of every training timestep (DDPM and DDIM sample a subset), one batched pass.
-  template <typename Load>
-  void compute_step_film(Load& load, int threads) {
-    graph::Graph        gs;
-    graph::ParamStore   pss;
-    const int           n = sched.num_train_timesteps();
-    const graph::Tensor t = gs.input("timestep", {n});
-    const graph::Tensor f = models::cond_unet1d_step_film(graph::Scope(gs), t, cfg.unet);  // [n, W]
-    gs.mark_output(f);
-    load(pss, gs);
-    graph::Program p(gs, {f}, pss, graph::CompileOptions{.workers = threads});
-    auto           ts = p.input(t);
-    for (int i = 0; i < n; ++i) ts[static_cast<std::size_t>(i)] = static_cast<float>(i);
-    p.run(par);
-    step_film.assign(p.value(f).begin(), p.value(f).end());
-  }
-
-  // this step's FiLM input: the step term of timestep t plus each row's observation term
-  void set_film(int t) {
-    LOOM_CHECK(t >= 0 && t < sched.num_train_timesteps(), "sampling timestep {} outside [0, {})", t, sched.num_train_timesteps());
-    const float* st   = step_film.data() + static_cast<std::ptrdiff_t>(t) * film_w;
-    auto         film = prog->input(trunk.film);
-    for (std::size_t r = 0; r < static_cast<std::size_t>(batch); ++r)
-      for (std::size_t j = 0; j < static_cast<std::size_t>(film_w); ++j) {
-        const std::size_t e = r * static_cast<std::size_t>(film_w) + j;
-        film[e]             = st[j] + call_film[e];
-      }
   }
 };
 
@@ -175,7 +147,7 @@ void PolicyRunner::act(const ObsHistory& obs, std::span<float> actions, std::uin
   for (float& v : m.x) v = rng.normal();
   for (int t : m.sched.inference_timesteps(c.num_inference_steps)) {
     std::copy(m.x.begin(), m.x.end(), m.prog->input(noisy).begin());
-    if (m.split_film) m.set_film(t);
+    if (m.split_film) models::sum_film(m.step_film, m.film_w, t, m.call_film, m.prog->input(m.trunk.film));
     else
       for (float& v : m.prog->input(m.den.timestep)) v = static_cast<float>(t);
     m.prog->run(m.par);

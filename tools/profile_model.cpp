@@ -240,17 +240,10 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
   std::vector<float> step_film;
   double             step_film_ms = 0;
   {
-    graph::Graph        g;
-    const int           n = sched.num_train_timesteps();
-    const graph::Tensor t = g.input("timestep", {n}), f = models::cond_unet1d_step_film(graph::Scope(g), t, cfg);
-    graph::ParamStore   ps;
-    ps.init_from(g, 1);
-    graph::Program p(g, {f}, ps, {.workers = par.workers()});
-    for (int i = 0; i < n; ++i) p.input(t)[static_cast<std::size_t>(i)] = static_cast<float>(i);
     const auto t0 = Clock::now();
-    p.run(par);
+    step_film = models::step_film_table(
+        cfg, sched.num_train_timesteps(), [](graph::ParamStore& ps, graph::Graph& g) { ps.init_from(g, 1); }, par);
     step_film_ms = 1e3 * seconds_since(t0);
-    step_film.assign(p.value(f).begin(), p.value(f).end());
   }
   for (int b : o.sample_batches) {
     graph::Graph        g;
@@ -282,9 +275,7 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
         for (float& v : cur) v = rng.normal();
         for (int ti : ts) {
           std::copy(cur.begin(), cur.end(), p.input(x).begin());
-          const float* st = step_film.data() + static_cast<std::ptrdiff_t>(ti) * fw;
-          auto         fi = p.input(film);
-          for (std::size_t e = 0; e < fi.size(); ++e) fi[e] = st[e % static_cast<std::size_t>(fw)] + call_film[e];
+          models::sum_film(step_film, fw, ti, call_film, p.input(film));
           p.run(par);
           if (name == "DDPM") {
             for (float& v : noise) v = rng.normal();
@@ -320,7 +311,7 @@ void profile_sampling(const ProfileModelOptions& o, const models::CondUnet1dConf
       if (has_encoder(o)) sampling_ops += "\n" + table(obs, "the observation program (encoder and FiLM terms, once per call)", "call");
     }
   }
-  std::printf("\nThe FiLM step terms of all %d timesteps, computed once per policy before sampling: %.2f ms.\n",
+  std::printf("\nThe FiLM step terms of all %d timesteps, computed once per policy before sampling (graph, compile and run): %.2f ms.\n",
               sched.num_train_timesteps(), step_film_ms);
   std::printf("\n%s\n", sampling_ops.c_str());
 }
