@@ -27,6 +27,7 @@ struct ClothOptions {
   std::string   resolution = "cpu";
   std::uint64_t seed       = 0;
   std::string   policy     = "random";
+  std::string   expert     = "gentle";  // the scripted expert's named config (cloth_expert.h)
   int           steps      = 100;
   std::string   variations, out, dump, actions, video;
   int           video_size = 480;  // px, square
@@ -78,7 +79,7 @@ void run_cloth(const ClothOptions& o) {
   ClothFold&             env  = batch.env(0);
   const envs::Slot       slot = batch.buffers().slot(0);
   env.reset(o.seed, slot);
-  ClothFoldExpert expert;
+  ClothFoldExpert expert(ClothExpertConfig::named(o.expert));
   expert.reset(env);
   std::mt19937_64                        rng(o.seed ^ 0x5eedull);
   std::uniform_real_distribution<float>  u(-1.0f, 1.0f);
@@ -161,6 +162,9 @@ void add_cloth_options(CLI::App* cmd, const std::shared_ptr<ClothOptions>& opts)
   cmd->add_option("--resolution", opts->resolution, "cpu or softgym")->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
   cmd->add_option("--seed", opts->seed, "Episode seed")->capture_default_str();
   cmd->add_option("--policy", opts->policy, "random, expert or still")->check(CLI::IsMember({"random", "expert", "still"}))->capture_default_str();
+  cmd->add_option("--expert", opts->expert, "With --policy expert: gentle (half-speed lift) or dmfd (the reference expert)")
+      ->check(CLI::IsMember({"gentle", "dmfd"}))
+      ->capture_default_str();
   cmd->add_option("--steps", opts->steps, "Env steps")->check(CLI::Range(1, 100000))->capture_default_str();
   cmd->add_option("--variations", opts->variations, "Cached variations file (default: generate from the seed)");
   cmd->add_option("--out", opts->out, "Per-step CSV")->required();

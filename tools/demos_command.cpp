@@ -1,4 +1,5 @@
-// `loom demos --task clothfold`: DMfD's scripted expert (envs/cloth/cloth_expert.h) in a batch of
+// `loom demos --task clothfold`: DMfD's scripted expert (envs/cloth/cloth_expert.h; --expert gentle,
+// the default, lifts at half speed, --expert dmfd is the reference) in a batch of
 // ClothFold envs stepped in parallel (runtime/env_pool.h), written as a loom HDF5 dataset
 // (docs/dataset_format.md), atomically.
 //
@@ -33,6 +34,7 @@ namespace {
 struct DemosOptions {
   std::string   task = "clothfold";
   std::string   resolution = "cpu";
+  std::string   expert = "gentle";  // the scripted expert's named config (cloth_expert.h)
   int           episodes = 8, variations = 0, images = 0, envs = 4, max_attempts = 5, horizon = 0;
   std::uint64_t seed = 0;
   std::string   out;
@@ -59,7 +61,8 @@ void run_demos(const DemosOptions& o) {
 
   const int               n_env = std::min(o.envs, o.episodes);
   envs::Batch<ClothFold>  batch(cfg, n_env);
-  std::vector<ClothFoldExpert> experts(static_cast<std::size_t>(n_env));
+  const ClothExpertConfig expert_cfg = ClothExpertConfig::named(o.expert);
+  std::vector<ClothFoldExpert> experts(static_cast<std::size_t>(n_env), ClothFoldExpert(expert_cfg));
   const int               H = cfg.horizon;
   auto&                   buf = batch.buffers();
   const int k_kp = buf.spec().field_index("key_point"), k_img = buf.spec().field_index("image");
@@ -145,8 +148,9 @@ void run_demos(const DemosOptions& o) {
   const std::string args = fmt::format(
       R"({{"resolution":"{}","spacing":{},"horizon":{},"action_repeat":{},"image_size":{},"variations":{},"variation_seed":{},"train_ids":[0,{}],"eval_ids":[{},{}]}})",
       o.resolution, cfg.spacing, H, cfg.action_repeat, o.images, V, o.seed, set->train_count(), set->train_count(), V);
-  const std::string source = fmt::format(R"({{"tool":"loom demos","policy":"dmfd_scripted_expert","seed":{},"redone_after_failure":{},"mean_final_normalized_performance":{:.6f}}})",
-                                         o.seed, redone, mean);
+  const std::string source = fmt::format(
+      R"({{"tool":"loom demos","policy":"dmfd_scripted_expert","expert":"{}","lift_speed":{},"seed":{},"redone_after_failure":{},"mean_final_normalized_performance":{:.6f}}})",
+      expert_cfg.name, expert_cfg.lift_speed, o.seed, redone, mean);
   envs::write_dataset(o.out, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = source}, {},
                       [&](envs::DatasetWriter& w) {
                         for (const auto& ep : done) w.add_demo(ep);
@@ -166,6 +170,9 @@ RunFn add_demos_command(CLI::App& root) {
   cmd->add_option("--variations", o->variations, "Cached initial states V (default: D / 8)")->check(CLI::Range(0, 100000));
   cmd->add_option("--seed", o->seed, "Seed of the variation set and of the demos")->capture_default_str();
   cmd->add_option("--images", o->images, "Also store obs/image [S, S, 3] (e.g. 32 as DMfD, 128)")->check(CLI::Range(0, 512));
+  cmd->add_option("--expert", o->expert, "gentle (DMfD's expert lifting at half speed) or dmfd (the reference expert)")
+      ->check(CLI::IsMember({"gentle", "dmfd"}))
+      ->capture_default_str();
   cmd->add_option("--resolution", o->resolution, "cpu or softgym")->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
   cmd->add_option("--envs", o->envs, "Envs stepped in parallel (does not change the output)")->check(CLI::Range(1, 1024))->capture_default_str();
   cmd->add_option("--horizon", o->horizon, "Steps per demo (default: the task's 100)")->check(CLI::Range(1, 10000));

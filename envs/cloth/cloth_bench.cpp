@@ -1,6 +1,7 @@
 // ClothFold benchmark and stress program (not a test): env steps/s on one core, the share of
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
+//                    [--expert gentle|dmfd]   (the scripted expert's named config, cloth_expert.h)
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
@@ -29,7 +30,7 @@ using namespace loom::envs;
 using namespace loom::envs::cloth;
 
 int main(int argc, char** argv) {
-  std::string resolution = "cpu", policy = "random", precond = "line";
+  std::string resolution = "cpu", policy = "random", precond = "line", expert_name = "gentle";
   int         episodes = 2, steps = 100;
   std::uint64_t seed = 1;
   double rtol = -1, atolx = -1, atolv = -1;
@@ -47,6 +48,7 @@ int main(int argc, char** argv) {
     else if (k == "--episodes") episodes = std::atoi(v.c_str());
     else if (k == "--steps") steps = std::atoi(v.c_str());
     else if (k == "--policy") policy = v;
+    else if (k == "--expert") expert_name = v;
     else if (k == "--seed") seed = std::strtoull(v.c_str(), nullptr, 10);
     else if (k == "--precond") precond = v;
     else if (k == "--rtol") rtol = std::atof(v.c_str());
@@ -121,7 +123,8 @@ int main(int argc, char** argv) {
     std::mt19937_64  rng(seed);
     std::uniform_real_distribution<float> u(-1.0f, 1.0f);
     std::vector<float> a(8);
-    ClothFoldExpert    expert;
+    ClothFoldExpert    expert(ClothExpertConfig::named(expert_name));
+    double             final_group = 0.0, final_fixation = 0.0;  // m, summed over episodes
     long   total_steps = 0, failed = 0, particles = 0, non_finite_outputs = 0;
     double step_cpu = 0.0, step_seconds = 0.0, reset_seconds = 0.0, final_perf = 0.0;
     IntegratorStats sum;  // solver work of the steps (not the resets), summed over episodes
@@ -148,14 +151,8 @@ int main(int argc, char** argv) {
         const StepOutcome out = env.step(a, slot);
         if (trace) {
           const IntegratorStats& af = env.integrator_stats();
-          const FoldGroups      g  = fold_groups(env.dimx(), env.dimy());
-          const Eigen::VectorXd xs = env.positions(), x0 = env.initial_positions();
-          double gd = 0, fd = 0;
-          for (std::size_t i = 0; i < g.a.size(); ++i) {
-            gd += (xs.segment<3>(3 * g.a[i]) - xs.segment<3>(3 * g.b[i])).norm();
-            fd += (xs.segment<3>(3 * g.b[i]) - x0.segment<3>(3 * g.b[i])).norm();
-          }
-          std::printf("group %.4f fix %.4f ", gd / g.a.size(), fd / g.a.size());
+          const FoldDistances    d  = fold_distances(fold_groups(env.dimx(), env.dimy()), env.positions(), env.initial_positions());
+          std::printf("group %.4f fix %.4f ", d.group, d.fixation);
           std::printf("t %d perf %.3f pk %.3f,%.3f,%.3f %.3f,%.3f,%.3f held %d %d phase %d steps %ld newton %ld krylov %ld cfail %ld efail %ld reinit %ld psetup %ld | %s\n", t,
                       batch.buffers().field<float>("normalized_performance")[0], env.pickers()[0].x(), env.pickers()[0].y(),
                       env.pickers()[0].z(), env.pickers()[1].x(), env.pickers()[1].y(), env.pickers()[1].z(), env.held()[0],
@@ -192,6 +189,9 @@ int main(int argc, char** argv) {
       episode_cpus.push_back({episode_cpu, e});
       const float fp = batch.buffers().field<float>("normalized_performance")[0];
       final_perf += fp;
+      const FoldDistances fd = fold_distances(fold_groups(env.dimx(), env.dimy()), env.positions(), env.initial_positions());
+      final_group += fd.group;
+      final_fixation += fd.fixation;
       std::uint64_t fails = 0;
       for (auto c : env.failure_counts()) fails += c;
       std::printf("episode %d: %dx%d final normalized performance %.4f  (failures so far %llu, %.1f CPU-s so far)\n", e,
@@ -212,7 +212,9 @@ int main(int argc, char** argv) {
                 st.steps, static_cast<double>(st.steps) / (static_cast<double>(total_steps) * cfg.action_repeat), st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
-    std::printf("mean final normalized performance %.4f\n", final_perf / episodes);
+    std::printf("mean final normalized performance %.4f", final_perf / episodes);
+    if (policy == "expert") std::printf("  (expert %s, lift speed %.2f)", expert.config().name.c_str(), expert.config().lift_speed);
+    std::printf("; mean final group distance %.4f m, fixation %.4f m\n", final_group / episodes, final_fixation / episodes);
     if (!episode_cpus.empty()) {  // random actions' cost is heavy-tailed: the median and the slowest episodes
       std::sort(episode_cpus.begin(), episode_cpus.end(), std::greater<>());
       std::printf("CPU-s per episode: median %.2f; slowest", episode_cpus[episode_cpus.size() / 2].first);

@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
+
+#include "common/error.h"
 
 namespace loom::envs::cloth {
 
@@ -15,6 +18,17 @@ double xz_dist(const Vec3& a, const Vec3& b) { return std::hypot(a.x() - b.x(), 
 Vec3 unit(const Vec3& d) { return d / (d.norm() + 1e-8); }
 
 }  // namespace
+
+ClothExpertConfig ClothExpertConfig::named(const std::string& name) {
+  if (name == "gentle") return gentle();
+  if (name == "dmfd") return dmfd();
+  fail("unknown ClothFold expert '{}': expected 'gentle' or 'dmfd'", name);
+}
+
+ClothFoldExpert::ClothFoldExpert(ClothExpertConfig cfg) : cfg_(std::move(cfg)) {
+  LOOM_CHECK(cfg_.lift_speed > 0.0 && cfg_.lift_speed <= 1.0, "expert '{}': lift_speed must be in (0, 1], got {}", cfg_.name,
+             cfg_.lift_speed);
+}
 
 void ClothFoldExpert::reset(const ClothFold& env) {
   const Eigen::VectorXd x = env.positions();
@@ -61,16 +75,21 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
   auto pos = [&](std::int32_t p) { return Vec3(x.segment<3>(3 * p)); };
   auto lifted = [](const Vec3& c) { return Vec3(c.x(), kLiftY, c.z()); };
 
-  // switch conditions (either picker), checked before acting as DMfD does; the pick corners are
-  // where they were at reset, the drop corners where they are now
+  // switch conditions (either picker), checked before acting as DMfD does, at most one phase per
+  // call; the pick corners are where they were at reset, the drop corners where they are now
+  bool advance = false;
   for (int i = 0; i < 2; ++i) {
     const auto u = static_cast<std::size_t>(i);
     const Vec3 c = pick_pos_[u], d = pos(drop_[u]), p = pk[u];
-    if (phase_ == 0 && xz_dist(p, c) < 0.01) phase_ = 1;
-    else if (phase_ == 1 && (p - c).norm() < kPickDist) phase_ = 2;
-    else if (phase_ == 2 && (p - lifted(c)).norm() < kPickDist) phase_ = 3;
-    else if (phase_ == 3 && xz_dist(p, d) < 0.01) phase_ = 4;
+    switch (phase_) {
+      case 0: advance |= xz_dist(p, c) < 0.01; break;
+      case 1: advance |= (p - c).norm() < kPickDist; break;
+      case 2: advance |= (p - lifted(c)).norm() < kPickDist; break;
+      case 3: advance |= xz_dist(p, d) < 0.01; break;
+      default: break;
+    }
   }
+  if (advance) ++phase_;
   if (env.step_count() > 90) phase_ = 4;
 
   for (int i = 0; i < 2; ++i) {
@@ -81,7 +100,7 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
     switch (phase_) {
       case 0: a = unit(c - p), a.y() = 0.0; break;                          // over the corner
       case 1: a = unit(c - p), a.x() = a.z() = 0.0; break;                  // down to it
-      case 2: a = unit(lifted(c) - p), a.x() = a.z() = 0.0, pick = 1.0f; break;  // pick, lift
+      case 2: a = cfg_.lift_speed * unit(lifted(c) - p), a.x() = a.z() = 0.0, pick = 1.0f; break;  // pick, lift
       case 3: a = 0.5 * unit(d - p), a.y() = 0.0, pick = 1.0f; break;       // carry at half speed
       default: a = d - p, a.y() = 0.0; break;                                // released: raw offset
     }

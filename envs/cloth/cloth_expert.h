@@ -9,26 +9,46 @@
 // in over a target below it (that is how the 0.01 m tests are met with 0.08 m steps), and the
 // lift ends at the first step within kPickDist of 0.2 m (y 0.05 -> 0.13 -> 0.21). Nothing depends
 // on the cloth's size: the lift height and the waypoints are fixed.
+//
+// One named deviation (ClothExpertConfig): the lift speed. DMfD lifts at full picker speed (1 m/s),
+// which on loom's cloth (stiff, as real cloth: 0.6 % stretch hung by two corners) drags the fixed
+// half G_b by 6-8 cm before the carry starts; FleX's position-based cloth evidently does not
+// (its expert scores ~0.71). `gentle` (the default) lifts at half speed: y 0.05 -> 0.09 -> 0.13 ->
+// 0.17, where DMfD's switch rule ends the lift, lifting less cloth and half as fast. `dmfd` is the
+// exact reference. Measurements: envs/cloth/README.md, "The expert's lift".
 #pragma once
 
 #include <array>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "envs/cloth/cloth_fold.h"
 
 namespace loom::envs::cloth {
 
+struct ClothExpertConfig {
+  std::string name       = "gentle";
+  double      lift_speed = 0.5;  // phase 2's upward action (normalized: 1 = 0.01 m per frame = 1 m/s)
+
+  static ClothExpertConfig gentle() { return {}; }
+  static ClothExpertConfig dmfd() { return {.name = "dmfd", .lift_speed = 1.0}; }  // the reference expert
+  static ClothExpertConfig named(const std::string& name);  // "gentle" or "dmfd" (loom::Error otherwise)
+};
+
 class ClothFoldExpert {
  public:
+  explicit ClothFoldExpert(ClothExpertConfig cfg = {});
   void reset(const ClothFold& env);                      // after env.reset()
   void act(const ClothFold& env, std::span<float> out);  // out: [8] normalized action
   int  phase() const { return phase_; }
+  const ClothExpertConfig& config() const { return cfg_; }
 
  private:
   static constexpr double kLiftY    = 0.2;      // m, lift target above the pick corner
   static constexpr double kPickDist = 0.06125;  // m, picker radius + particle radius + threshold
 
+  ClothExpertConfig              cfg_;
   std::array<std::int32_t, 2>    pick_{}, drop_{};  // per picker
   std::array<Eigen::Vector3d, 2> pick_pos_;         // pick corners at reset
   int                            phase_ = 0;

@@ -16,15 +16,23 @@ FoldGroups fold_groups(int dimx, int dimy) {
   return g;
 }
 
-double fold_performance(const FoldGroups& g, Eigen::Ref<const Eigen::VectorXd> pos,
-                        Eigen::Ref<const Eigen::VectorXd> init_pos) {
-  double group = 0.0, fixation = 0.0;
+FoldDistances fold_distances(const FoldGroups& g, Eigen::Ref<const Eigen::VectorXd> pos,
+                             Eigen::Ref<const Eigen::VectorXd> init_pos) {
+  FoldDistances d;
   for (std::size_t i = 0; i < g.a.size(); ++i) {
-    group += (pos.segment<3>(3 * g.a[i]) - pos.segment<3>(3 * g.b[i])).norm();
-    fixation += (pos.segment<3>(3 * g.b[i]) - init_pos.segment<3>(3 * g.b[i])).norm();
+    d.group += (pos.segment<3>(3 * g.a[i]) - pos.segment<3>(3 * g.b[i])).norm();
+    d.fixation += (pos.segment<3>(3 * g.b[i]) - init_pos.segment<3>(3 * g.b[i])).norm();
   }
   const double m = static_cast<double>(g.a.size());
-  return -(group / m + 1.2 * fixation / m);
+  d.group /= m;
+  d.fixation /= m;
+  return d;
+}
+
+double fold_performance(const FoldGroups& g, Eigen::Ref<const Eigen::VectorXd> pos,
+                        Eigen::Ref<const Eigen::VectorXd> init_pos) {
+  const FoldDistances d = fold_distances(g, pos, init_pos);
+  return -(d.group + 1.2 * d.fixation);
 }
 
 double normalized_performance(double perf, double perf_init) { return (perf - perf_init) / (0.0 - perf_init); }

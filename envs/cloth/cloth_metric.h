@@ -17,8 +17,15 @@ struct FoldGroups {
 
 FoldGroups fold_groups(int dimx, int dimy);
 
-// Equation 1: P = -(mean_i |p(a_i) - p(b_i)| + 1.2 * mean_i |p(b_i) - p_init(b_i)|), in m.
+// Equation 1's two terms, in m: group = mean_i |p(a_i) - p(b_i)|, fixation = mean_i |p(b_i) - p_init(b_i)|.
 // pos and init_pos are [3n] (particle-major xyz).
+struct FoldDistances {
+  double group = 0.0, fixation = 0.0;
+};
+FoldDistances fold_distances(const FoldGroups& g, Eigen::Ref<const Eigen::VectorXd> pos,
+                             Eigen::Ref<const Eigen::VectorXd> init_pos);
+
+// Equation 1: P = -(group + 1.2 * fixation).
 double fold_performance(const FoldGroups& g, Eigen::Ref<const Eigen::VectorXd> pos,
                         Eigen::Ref<const Eigen::VectorXd> init_pos);
 

@@ -3,6 +3,11 @@
 // (`loom_cloth_bench --policy expert`), not a test.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
+
+#include "common/error.h"
+
 #include "envs/cloth/cloth_expert.h"
 
 namespace loom::envs::cloth {
@@ -20,7 +25,7 @@ TEST(ClothFoldExpert, PicksTheGaCornersAndCarriesThemUp) {
   expert.reset(env);
   std::vector<float> a(8);
   int                t = 0;
-  for (; t < 10 && expert.phase() < 3; ++t) {
+  for (; t < 14 && expert.phase() < 3; ++t) {
     expert.act(env, a);
     ASSERT_FALSE(env.step(a, slot).failed) << env.last_failure();
   }
@@ -40,6 +45,50 @@ TEST(ClothFoldExpert, PicksTheGaCornersAndCarriesThemUp) {
   const auto parts = batch.buffers().field<float>("particles");
   EXPECT_FLOAT_EQ(parts[static_cast<std::size_t>(3 * held[0] + 1)], static_cast<float>(env.positions()[3 * held[0] + 1]));
   EXPECT_FLOAT_EQ(batch.buffers().field<float>("cloth_dims")[0], static_cast<float>(dx));
+}
+
+// The named configs differ only in phase 2: dmfd lifts at full picker speed (1 m/s) and, by DMfD's
+// switch rule (within 0.06125 m of y = 0.2), ends the lift at 0.21 m; gentle lifts at half speed and
+// ends at 0.17 m. Both then carry with the same corners held.
+TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
+  ClothFoldConfig cfg = ClothFoldConfig::cpu();
+  cfg.max_side_sg     = 64;
+  struct Lift {
+    float  max_up = 0.0f;  // largest upward action of either picker in phase 2
+    double carry_y = 0.0;  // picker 0's height when phase 3 starts
+    std::array<std::int32_t, 2> held{};
+  };
+  auto run = [&](const ClothExpertConfig& ec) {
+    Batch<ClothFold> batch(cfg, 1);
+    ClothFold&       env  = batch.env(0);
+    const Slot       slot = batch.buffers().slot(0);
+    env.reset(17, slot);
+    ClothFoldExpert expert(ec);
+    expert.reset(env);
+    std::vector<float> a(8);
+    Lift               lift;
+    for (int t = 0; t < 20 && expert.phase() < 3; ++t) {
+      expert.act(env, a);
+      if (expert.phase() == 2) lift.max_up = std::max({lift.max_up, a[1], a[5]});
+      if (expert.phase() == 3) lift.carry_y = env.pickers()[0].y();
+      EXPECT_FALSE(env.step(a, slot).failed) << env.last_failure();
+    }
+    EXPECT_EQ(expert.phase(), 3) << ec.name;
+    lift.held = {env.held()[0], env.held()[1]};
+    return lift;
+  };
+  const Lift ref = run(ClothExpertConfig::dmfd()), gentle = run(ClothExpertConfig::gentle());
+  EXPECT_NEAR(ref.max_up, 1.0f, 0.02f);
+  EXPECT_NEAR(gentle.max_up, 0.5f, 0.01f);
+  EXPECT_NEAR(ref.carry_y, 0.21, 0.011);
+  EXPECT_NEAR(gentle.carry_y, 0.17, 0.011);
+  EXPECT_EQ(ref.held, gentle.held);
+  EXPECT_GE(gentle.held[0], 0);
+  EXPECT_EQ(ClothExpertConfig::named("dmfd").lift_speed, 1.0);
+  EXPECT_THROW(ClothExpertConfig::named("fast"), Error);
+  ClothExpertConfig bad = ClothExpertConfig::gentle();
+  bad.lift_speed        = 0.0;
+  EXPECT_THROW(ClothFoldExpert{bad}, Error);
 }
 
 }  // namespace

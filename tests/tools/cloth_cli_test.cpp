@@ -130,6 +130,7 @@ TEST(ClothCli, DemosSameBitsAtOneAndTwoThreads) {
   EXPECT_TRUE(sa == sb) << "demo files differ between 1 and 2 threads";
   const auto reader = envs::DatasetReader::open(dir / "d1.h5");
   ASSERT_EQ(reader.demos().size(), 3u);
+  EXPECT_NE(reader.info().source.find(R"("expert":"gentle")"), std::string::npos) << reader.info().source;
   for (const auto& d : reader.demos()) {
     const auto ep = reader.read_demo(d);
     ep.at("actions").expect(envs::DType::f32, {8}, "actions");
@@ -145,6 +146,11 @@ TEST(ClothCli, BadPolicyIsAUsageError) {
   const auto r = test::run_loom({"cloth", "--policy", "telepathy", "--out", "x.csv"});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.err.find("--policy"), std::string::npos) << r.err;
+  for (const char* cmd : {"cloth", "demos"}) {
+    const auto e = test::run_loom({cmd, "--expert", "fast", "--out", "x.csv"});
+    EXPECT_EQ(e.exit_code, 2) << cmd;
+    EXPECT_NE(e.err.find("--expert"), std::string::npos) << cmd << ": " << e.err;
+  }
 }
 
 }  // namespace
