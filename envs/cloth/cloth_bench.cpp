@@ -2,6 +2,7 @@
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
 //   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
 //                    [--expert gentle|dmfd]   (the scripted expert's named config, cloth_expert.h)
+//                    [--lift-speed V] [--carry-speed V] [--stale-targets 0|1]   (override its fields)
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
@@ -42,6 +43,8 @@ int main(int argc, char** argv) {
   double stick = -1, stretch = -1, shear = -1;
   int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
   int newton = -1, linearized = -1, trace = 0;
+  double lift_speed = -1, carry_speed = -1;  // override the named expert's
+  int    stale_targets = -1;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
     if (k == "--resolution") resolution = v;
@@ -49,6 +52,9 @@ int main(int argc, char** argv) {
     else if (k == "--steps") steps = std::atoi(v.c_str());
     else if (k == "--policy") policy = v;
     else if (k == "--expert") expert_name = v;
+    else if (k == "--lift-speed") lift_speed = std::atof(v.c_str());
+    else if (k == "--carry-speed") carry_speed = std::atof(v.c_str());
+    else if (k == "--stale-targets") stale_targets = std::atoi(v.c_str());
     else if (k == "--seed") seed = std::strtoull(v.c_str(), nullptr, 10);
     else if (k == "--precond") precond = v;
     else if (k == "--rtol") rtol = std::atof(v.c_str());
@@ -123,7 +129,11 @@ int main(int argc, char** argv) {
     std::mt19937_64  rng(seed);
     std::uniform_real_distribution<float> u(-1.0f, 1.0f);
     std::vector<float> a(8);
-    ClothFoldExpert    expert(ClothExpertConfig::named(expert_name));
+    ClothExpertConfig ecfg = ClothExpertConfig::named(expert_name);
+    if (lift_speed > 0) ecfg.lift_speed = lift_speed;
+    if (carry_speed > 0) ecfg.carry_speed = carry_speed;
+    if (stale_targets >= 0) ecfg.stale_targets = stale_targets != 0;
+    ClothFoldExpert    expert(ecfg);
     double             final_group = 0.0, final_fixation = 0.0;  // m, summed over episodes
     long   total_steps = 0, failed = 0, particles = 0, non_finite_outputs = 0;
     double step_cpu = 0.0, step_seconds = 0.0, reset_seconds = 0.0, final_perf = 0.0;
@@ -213,7 +223,9 @@ int main(int argc, char** argv) {
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
     std::printf("mean final normalized performance %.4f", final_perf / episodes);
-    if (policy == "expert") std::printf("  (expert %s, lift speed %.2f)", expert.config().name.c_str(), expert.config().lift_speed);
+    if (policy == "expert")
+      std::printf("  (expert %s: lift speed %.2f, carry speed %.2f, stale targets %d)", expert.config().name.c_str(),
+                  expert.config().lift_speed, expert.config().carry_speed, expert.config().stale_targets ? 1 : 0);
     std::printf("; mean final group distance %.4f m, fixation %.4f m\n", final_group / episodes, final_fixation / episodes);
     if (!episode_cpus.empty()) {  // random actions' cost is heavy-tailed: the median and the slowest episodes
       std::sort(episode_cpus.begin(), episode_cpus.end(), std::greater<>());

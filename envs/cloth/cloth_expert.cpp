@@ -28,6 +28,8 @@ ClothExpertConfig ClothExpertConfig::named(const std::string& name) {
 ClothFoldExpert::ClothFoldExpert(ClothExpertConfig cfg) : cfg_(std::move(cfg)) {
   LOOM_CHECK(cfg_.lift_speed > 0.0 && cfg_.lift_speed <= 1.0, "expert '{}': lift_speed must be in (0, 1], got {}", cfg_.name,
              cfg_.lift_speed);
+  LOOM_CHECK(cfg_.carry_speed > 0.0 && cfg_.carry_speed <= 1.0, "expert '{}': carry_speed must be in (0, 1], got {}", cfg_.name,
+             cfg_.carry_speed);
 }
 
 void ClothFoldExpert::reset(const ClothFold& env) {
@@ -53,16 +55,9 @@ void ClothFoldExpert::reset(const ClothFold& env) {
     drop = {env.dimx() - 1, n - 1};
   }
   auto pos = [&](std::int32_t p) { return Vec3(x.segment<3>(3 * p)); };
-  // each pick corner paired with its nearest drop corner (edge-to-edge fold)
+  // each pick corner paired with its nearest drop corner (edge-to-edge fold); picker i takes pick
+  // corner i in the order found (DMfD's: the pickers may cross on the way)
   if ((pos(pick[0]) - pos(drop[0])).norm() > (pos(pick[0]) - pos(drop[1])).norm()) std::swap(drop[0], drop[1]);
-  // picker i takes the pick corner that keeps the pickers' paths short
-  const auto& pk = env.pickers();
-  const double keep = xz_dist(pk[0], pos(pick[0])) + xz_dist(pk[1], pos(pick[1]));
-  const double swap = xz_dist(pk[0], pos(pick[1])) + xz_dist(pk[1], pos(pick[0]));
-  if (swap < keep) {
-    std::swap(pick[0], pick[1]);
-    std::swap(drop[0], drop[1]);
-  }
   pick_  = {pick[0], pick[1]};
   drop_  = {drop[0], drop[1]};
   pick_pos_ = {pos(pick[0]), pos(pick[1])};
@@ -75,34 +70,41 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
   auto pos = [&](std::int32_t p) { return Vec3(x.segment<3>(3 * p)); };
   auto lifted = [](const Vec3& c) { return Vec3(c.x(), kLiftY, c.z()); };
 
-  // switch conditions (either picker), checked before acting as DMfD does, at most one phase per
-  // call; the pick corners are where they were at reset, the drop corners where they are now
-  bool advance = false;
-  for (int i = 0; i < 2; ++i) {
-    const auto u = static_cast<std::size_t>(i);
-    const Vec3 c = pick_pos_[u], d = pos(drop_[u]), p = pk[u];
-    switch (phase_) {
-      case 0: advance |= xz_dist(p, c) < 0.01; break;
-      case 1: advance |= (p - c).norm() < kPickDist; break;
-      case 2: advance |= (p - lifted(c)).norm() < kPickDist; break;
-      case 3: advance |= xz_dist(p, d) < 0.01; break;
-      default: break;
+  // DMfD takes each call's target from the phase the call starts in, then switches (either picker,
+  // at most one phase per call), then acts by the new phase toward that target. So the step that
+  // starts phase 2 picks with the picker pressed down (clamped at y = 0.05: it stays), and the step
+  // that starts phase 3 moves toward the lifted pick corner (a small xz move), not the drop corner.
+  // Pick corners are where they were at reset, drop corners where they are now.
+  std::array<Vec3, 2> target;
+  auto aim = [&] {
+    for (int i = 0; i < 2; ++i) {
+      const auto u = static_cast<std::size_t>(i);
+      target[u]    = phase_ <= 1 ? pick_pos_[u] : phase_ == 2 ? lifted(pick_pos_[u]) : pos(drop_[u]);
     }
+  };
+  aim();
+  bool advance = false;  // the switch tests are against the same targets
+  for (int i = 0; i < 2; ++i) {
+    const auto  u = static_cast<std::size_t>(i);
+    const Vec3& p = pk[u], &t = target[u];
+    if (phase_ == 0 || phase_ == 3) advance |= xz_dist(p, t) < 0.01;
+    else if (phase_ <= 2) advance |= (p - t).norm() < kPickDist;
   }
   if (advance) ++phase_;
   if (env.step_count() > 90) phase_ = 4;
+  if (!cfg_.stale_targets) aim();
 
   for (int i = 0; i < 2; ++i) {
     const auto u = static_cast<std::size_t>(i);
-    const Vec3 c = pick_pos_[u], d = pos(drop_[u]), p = pk[u];
+    const Vec3 d = target[u] - pk[u];
     Vec3       a;
     float      pick = -1.0f;
     switch (phase_) {
-      case 0: a = unit(c - p), a.y() = 0.0; break;                          // over the corner
-      case 1: a = unit(c - p), a.x() = a.z() = 0.0; break;                  // down to it
-      case 2: a = cfg_.lift_speed * unit(lifted(c) - p), a.x() = a.z() = 0.0, pick = 1.0f; break;  // pick, lift
-      case 3: a = 0.5 * unit(d - p), a.y() = 0.0, pick = 1.0f; break;       // carry at half speed
-      default: a = d - p, a.y() = 0.0; break;                                // released: raw offset
+      case 0: a = unit(d), a.y() = 0.0; break;                                               // over the corner
+      case 1: a = unit(d), a.x() = a.z() = 0.0; break;                                       // down to it
+      case 2: a = cfg_.lift_speed * unit(d), a.x() = a.z() = 0.0, pick = 1.0f; break;        // pick, lift
+      case 3: a = cfg_.carry_speed * unit(d), a.y() = 0.0, pick = 1.0f; break;               // carry (DMfD: half speed)
+      default: a = d, a.y() = 0.0; break;                                                    // released: raw offset
     }
     for (int k = 0; k < 3; ++k) out[4 * u + static_cast<std::size_t>(k)] = static_cast<float>(a[k]);
     out[4 * u + 3] = pick;

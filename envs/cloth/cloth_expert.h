@@ -3,7 +3,9 @@
 // z; those in G_a are pick corners, each paired with its nearest drop corner. Phases: 0 move
 // horizontally at y = 0.1 over the pick corners, 1 descend, 2 pick and lift to 0.2 m above the
 // corner, 3 carry at half speed over the (current) drop corners, 4 release. Both pickers advance
-// when either meets its condition; phase 4 is forced after step horizon - 10.
+// when either meets its condition; phase 4 is forced after step horizon - 10. As in DMfD's code,
+// each call aims at the target of the phase it starts in, so the first step of phase 2 picks
+// without lifting and the first step of phase 3 still aims at the lifted pick corner.
 // As DMfD computes them, the actions are 3-D unit vectors toward the target (half length while
 // carrying) with some components then zeroed, so the horizontal speed falls as the picker closes
 // in over a target below it (that is how the 0.01 m tests are met with 0.08 m steps), and the
@@ -29,8 +31,10 @@
 namespace loom::envs::cloth {
 
 struct ClothExpertConfig {
-  std::string name       = "gentle";
-  double      lift_speed = 0.5;  // phase 2's upward action (normalized: 1 = 0.01 m per frame = 1 m/s)
+  std::string name        = "gentle";
+  double      lift_speed  = 0.5;   // phase 2's upward action (normalized: 1 = 0.01 m per frame = 1 m/s)
+  double      carry_speed = 0.5;   // phase 3's action length (DMfD: half a unit vector)
+  bool        stale_targets = true;  // DMfD: each step aims at the target of the phase it starts in
 
   static ClothExpertConfig gentle() { return {}; }
   static ClothExpertConfig dmfd() { return {.name = "dmfd", .lift_speed = 1.0}; }  // the reference expert

@@ -57,8 +57,10 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
       fail("variation {}: the cloth failed to settle: {}", seed, integ.last_error());
   };
   for (int f = 0; f < 5; ++f) frame();
-  for (int f = 0; f < cfg.settle_frames && max_abs(integ.state().tail(3 * n)) >= cfg.settle_speed; ++f)
+  for (int f = 0; f < cfg.settle_frames; ++f) {  // as SoftGym: step, then test
     frame();
+    if (max_abs(integ.state().tail(3 * n)) < cfg.settle_speed) break;
+  }
   // re-centre x/z on the origin, one more frame
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   for (std::int64_t p = 0; p < n; ++p) mean += y.segment<3>(3 * p);
@@ -70,7 +72,8 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
   model.clear_friction_anchors();  // teleported
   integ.restart(integ.time());
   frame();
-  // rotate about the vertical axis through the centroid
+  // rotate about the vertical axis through the centroid, as SoftGym's rotate_particles:
+  // x' = c x - s z, z' = s x + c z (by -angle about +y, right-handed)
   mean.setZero();
   for (std::int64_t p = 0; p < n; ++p) mean += y.segment<3>(3 * p);
   mean /= static_cast<double>(n);
@@ -78,9 +81,9 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
   v.positions.resize(3 * n);
   for (std::int64_t p = 0; p < n; ++p) {
     const double dx = y[3 * p] - mean.x(), dz = y[3 * p + 2] - mean.z();
-    v.positions[3 * p]     = mean.x() + c * dx + s * dz;
+    v.positions[3 * p]     = mean.x() + c * dx - s * dz;
     v.positions[3 * p + 1] = y[3 * p + 1];
-    v.positions[3 * p + 2] = mean.z() - s * dx + c * dz;
+    v.positions[3 * p + 2] = mean.z() + s * dx + c * dz;
   }
   return v;
 }

@@ -19,7 +19,7 @@ struct ClothFoldConfig;
 
 struct ClothVariation {
   std::int32_t    dimx = 0, dimy = 0;
-  double          angle = 0.0;    // rad, rotation about +y
+  double          angle = 0.0;    // rad, SoftGym's rotate_particles angle: x' = c x - s z, z' = s x + c z
   Eigen::VectorXd positions;      // [3 * dimx * dimy] settled, rotated
 };
 

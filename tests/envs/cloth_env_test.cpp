@@ -194,6 +194,12 @@ TEST(ClothFold, VariationsRoundTripAndSplitTrainFromEval) {
     EXPECT_EQ(back.items[i].positions, set.items[i].positions);
     EXPECT_GE(set.items[i].angle, -M_PI / 4);
     EXPECT_LT(set.items[i].angle, M_PI / 4);
+    // SoftGym's rotate_particles (x' = c x - s z, z' = s x + c z) turns the grid's +x (columns)
+    // toward (cos a, sin a) in world (x, z): row 0's first and last particles
+    const auto&  q  = set.items[i].positions;
+    const auto   l  = static_cast<Eigen::Index>(3 * (set.items[i].dimx - 1));
+    const double dx = q[l] - q[0], dz = q[l + 2] - q[2];
+    EXPECT_NEAR(std::atan2(dz, dx), set.items[i].angle, 0.01) << "variation " << i;
   }
   // reproducible from the seed: item 2 regenerated alone is identical
   EXPECT_EQ(generate_variation(cfg, variation_seed(42, 2)).positions, set.items[2].positions);

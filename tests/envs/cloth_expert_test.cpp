@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cmath>
 
 #include "common/error.h"
 
@@ -49,13 +50,17 @@ TEST(ClothFoldExpert, PicksTheGaCornersAndCarriesThemUp) {
 
 // The named configs differ only in phase 2: dmfd lifts at full picker speed (1 m/s) and, by DMfD's
 // switch rule (within 0.06125 m of y = 0.2), ends the lift at 0.21 m; gentle lifts at half speed and
-// ends at 0.17 m. Both then carry with the same corners held.
+// ends at 0.17 m. Both hold the same corners. As DMfD's code, each step aims at the target of the
+// phase it starts in: phase 2's first step picks pressing down (no lift), phase 3's first step
+// still aims at the lifted pick corner (a small xz move); with fresh targets both aim ahead.
 TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
   ClothFoldConfig cfg = ClothFoldConfig::cpu();
   cfg.max_side_sg     = 64;
   struct Lift {
-    float  max_up = 0.0f;  // largest upward action of either picker in phase 2
-    double carry_y = 0.0;  // picker 0's height when phase 3 starts
+    float  max_up = 0.0f;       // largest upward action of either picker in phase 2
+    float  first_up = 0.0f;     // picker 0's upward action on phase 2's first step
+    double to_pick = 0.0, to_drop = 0.0;  // phase 3's first xz action: cosine to picker 0's pick / drop corner
+    double carry_y = 0.0;       // picker 0's height when phase 3 starts
     std::array<std::int32_t, 2> held{};
   };
   auto run = [&](const ClothExpertConfig& ec) {
@@ -67,27 +72,51 @@ TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
     expert.reset(env);
     std::vector<float> a(8);
     Lift               lift;
-    for (int t = 0; t < 20 && expert.phase() < 3; ++t) {
+    for (int t = 0, prev = 0; t < 20 && expert.phase() < 3; ++t) {
       expert.act(env, a);
       if (expert.phase() == 2) lift.max_up = std::max({lift.max_up, a[1], a[5]});
-      if (expert.phase() == 3) lift.carry_y = env.pickers()[0].y();
+      if (expert.phase() == 2 && prev < 2) lift.first_up = a[1];
+      if (expert.phase() == 3) {
+        const Eigen::Vector3d& p = env.pickers()[0];
+        const std::int32_t     c = env.held()[0];  // a pick corner; its drop corner is the nearer G_b corner
+        const Eigen::VectorXd  x = env.positions(), x0 = env.initial_positions();
+        auto xz = [](const Eigen::Vector3d& v) { return Eigen::Vector2d(v.x(), v.z()); };
+        const std::int32_t g1 = env.dimx() - 1, g2 = env.dimx() * env.dimy() - 1;
+        auto at = [&](const Eigen::VectorXd& v, std::int32_t i) { return Eigen::Vector3d(v.segment<3>(3 * i)); };
+        const std::int32_t d = (at(x0, g1) - at(x0, c)).norm() < (at(x0, g2) - at(x0, c)).norm() ? g1 : g2;
+        const Eigen::Vector2d act(a[0], a[2]);
+        auto cosine = [&](const Eigen::Vector2d& v) { return act.dot(v) / (act.norm() * v.norm() + 1e-12); };
+        lift.carry_y = p.y();
+        lift.to_pick = cosine(xz(at(x0, c)) - xz(p));
+        lift.to_drop = cosine(xz(at(x, d)) - xz(p));
+      }
+      prev = expert.phase();
       EXPECT_FALSE(env.step(a, slot).failed) << env.last_failure();
     }
     EXPECT_EQ(expert.phase(), 3) << ec.name;
     lift.held = {env.held()[0], env.held()[1]};
     return lift;
   };
-  const Lift ref = run(ClothExpertConfig::dmfd()), gentle = run(ClothExpertConfig::gentle());
+  ClothExpertConfig fresh = ClothExpertConfig::dmfd();
+  fresh.stale_targets     = false;
+  const Lift ref = run(ClothExpertConfig::dmfd()), gentle = run(ClothExpertConfig::gentle()), ahead = run(fresh);
   EXPECT_NEAR(ref.max_up, 1.0f, 0.02f);
   EXPECT_NEAR(gentle.max_up, 0.5f, 0.01f);
   EXPECT_NEAR(ref.carry_y, 0.21, 0.011);
   EXPECT_NEAR(gentle.carry_y, 0.17, 0.011);
   EXPECT_EQ(ref.held, gentle.held);
   EXPECT_GE(gentle.held[0], 0);
+  EXPECT_LE(ref.first_up, 0.0f);    // pressed down while picking
+  EXPECT_GT(ref.to_pick, 0.99);     // still aiming at the (lifted) pick corner
+  EXPECT_GT(ahead.first_up, 0.9f);  // fresh targets: lifts at once
+  EXPECT_GT(ahead.to_drop, 0.99);   // and carries toward the drop corner at once
   EXPECT_EQ(ClothExpertConfig::named("dmfd").lift_speed, 1.0);
   EXPECT_THROW(ClothExpertConfig::named("fast"), Error);
   ClothExpertConfig bad = ClothExpertConfig::gentle();
   bad.lift_speed        = 0.0;
+  EXPECT_THROW(ClothFoldExpert{bad}, Error);
+  bad.lift_speed  = 0.5;
+  bad.carry_speed = 1.5;
   EXPECT_THROW(ClothFoldExpert{bad}, Error);
 }
 
