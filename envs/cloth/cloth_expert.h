@@ -15,9 +15,9 @@
 // One named deviation (ClothExpertConfig): the lift speed. DMfD lifts at full picker speed, so by
 // its switch rule the lift ends at 0.21 m (0.05 -> 0.13 -> 0.21). On loom's cloth (stiff, as real
 // cloth: 0.6 % stretch hung by two corners) lifting the edge that high drags the fixed half G_b by
-// 6-8 cm before the carry starts; FleX's position-based cloth evidently does not (its expert scores
-// ~0.71). `gentle` (the default) lifts at half speed, and the same rule ends its lift at 0.17 m
-// (0.05 -> 0.09 -> 0.13 -> 0.17): G_b moves 3.7 cm. `dmfd` is the exact reference.
+// 7-10 cm before the carry starts; FleX's position-based cloth evidently does not (its expert
+// scores ~0.71). `gentle` (the default) lifts at half speed, and the same rule ends its lift at
+// 0.17 m (0.05 -> 0.09 -> 0.13 -> 0.17): G_b moves 4.2 cm. `dmfd` is the exact reference.
 // Measurements: envs/cloth/README.md, "The expert's lift".
 #pragma once
 

@@ -110,22 +110,28 @@ TEST(ClothFold, PickerHeightAndWorkspaceAreClamped) {
 
 TEST(ClothFold, PicksTheNearestParticleAndCarriesIt) {
   Single s(small_config());
-  s.env.reset(5, s.slot());
-  ClothFold& e = s.env;
-  // lower picker 0 to its floor (y = 0.05) over the cloth edge, pick off
+  ClothFold&         e = s.env;
   std::vector<float> a{0, -1, 0, -1, 0, 0, 0, -1};
-  e.step(a, s.slot());
-  ASSERT_DOUBLE_EQ(e.pickers()[0].y(), 0.05);
-  EXPECT_EQ(e.held()[0], -1);
-  // the particle the env must pick: nearest to the picker centre, within 0.06125 m
-  const Eigen::VectorXd x    = e.positions();
-  int                   best = -1;
-  double                bd   = 1e9;
-  for (int p = 0; p < e.dimx() * e.dimy(); ++p) {
-    const double d = (x.segment<3>(3 * p) - e.pickers()[0]).norm();
-    if (d < bd) bd = d, best = p;
+  Eigen::VectorXd    x;
+  int                best = -1;
+  double             bd   = 1e9;
+  // picker 0 starts 0.1 m from the column-0 edge's midpoint along z; on a rotated cloth it may
+  // not be over the cloth: take the first episode seed where, lowered to its floor (y = 0.05), it
+  // has a particle clearly within reach (0.06125 m)
+  for (std::uint64_t seed = 5; seed < 25 && !(bd < 0.06); ++seed) {
+    e.reset(seed, s.slot());
+    e.step(a, s.slot());  // lower picker 0, pick off
+    ASSERT_DOUBLE_EQ(e.pickers()[0].y(), 0.05);
+    EXPECT_EQ(e.held()[0], -1);
+    // the particle the env must pick: nearest to the picker centre
+    x  = e.positions();
+    bd = 1e9;
+    for (int p = 0; p < e.dimx() * e.dimy(); ++p) {
+      const double d = (x.segment<3>(3 * p) - e.pickers()[0]).norm();
+      if (d < bd) bd = d, best = p;
+    }
   }
-  ASSERT_LE(bd, 0.06125);
+  ASSERT_LT(bd, 0.06);
   const Eigen::Vector3d before = e.pickers()[0];
   const Eigen::Vector3d xp     = x.segment<3>(3 * best);
   a                            = {0, 1, 0, 1, 0, 0, 0, -1};  // pick and lift 8 cm
