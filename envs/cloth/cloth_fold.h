@@ -60,7 +60,7 @@ struct ClothFoldConfig {
   std::shared_ptr<const VariationSet> variations;
   bool eval = false;  // draw from the evaluation ids (last 20%) instead of the training ids
 
-  static ClothFoldConfig cpu();      // coarse default: same physical sizes, 15..30 per side
+  static ClothFoldConfig cpu();      // coarse default: same physical sizes, 16..31 per side
   static ClothFoldConfig softgym();  // SoftGym's spacing 0.00625 m, 60..119 per side
   static ClothFoldConfig named(const std::string& name);  // "cpu" or "softgym" (loom::Error otherwise)
 
