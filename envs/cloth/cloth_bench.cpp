@@ -161,7 +161,7 @@ int main(int argc, char** argv) {
         const StepOutcome out = env.step(a, slot);
         if (trace) {
           const IntegratorStats& af = env.integrator_stats();
-          const FoldDistances    d  = fold_distances(fold_groups(env.dimx(), env.dimy()), env.positions(), env.initial_positions());
+          const FoldDistances    d  = env.distances();
           std::printf("group %.4f fix %.4f ", d.group, d.fixation);
           std::printf("t %d perf %.3f pk %.3f,%.3f,%.3f %.3f,%.3f,%.3f held %d %d phase %d steps %ld newton %ld krylov %ld cfail %ld efail %ld reinit %ld psetup %ld | %s\n", t,
                       batch.buffers().field<float>("normalized_performance")[0], env.pickers()[0].x(), env.pickers()[0].y(),
@@ -199,7 +199,7 @@ int main(int argc, char** argv) {
       episode_cpus.push_back({episode_cpu, e});
       const float fp = batch.buffers().field<float>("normalized_performance")[0];
       final_perf += fp;
-      const FoldDistances fd = fold_distances(fold_groups(env.dimx(), env.dimy()), env.positions(), env.initial_positions());
+      const FoldDistances fd = env.distances();
       final_group += fd.group;
       final_fixation += fd.fixation;
       std::uint64_t fails = 0;

@@ -106,6 +106,7 @@ void ClothFold::build_sim(int dimx, int dimy) {
 Eigen::VectorXd ClothFold::positions() const { return integ_->state().head(3 * model_->num_particles()); }
 
 double ClothFold::performance() const { return fold_performance(groups_, positions(), init_pos_); }
+FoldDistances ClothFold::distances() const { return fold_distances(groups_, positions(), init_pos_); }
 
 void ClothFold::reset(std::uint64_t seed, const Slot& out) {
   episode_seed_ = seed;

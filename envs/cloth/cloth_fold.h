@@ -102,6 +102,7 @@ class ClothFold {
   const IntegratorStats&                integrator_stats() { return integ_->stats(); }
   std::string                           integrator_diag() { return integ_->diagnose(); }
   double                                performance() const;
+  FoldDistances                         distances() const;  // equation 1's terms now (group, fixation), m
   // Renders the current cloth and pickers from the config's camera into rgb [size, size, 3].
   void render(int size, std::span<std::uint8_t> rgb) const;
 
