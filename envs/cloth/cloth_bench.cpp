@@ -43,7 +43,7 @@ int main(int argc, char** argv) {
   double stick = -1, stretch = -1, shear = -1;
   int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
   int newton = -1, linearized = -1, trace = 0;
-  double lift_speed = -1, carry_speed = -1;  // override the named expert's
+  double lift_speed = -1, carry_speed = -1, lift_inward = -1;  // override the named expert's
   int    stale_targets = -1;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i], v = argv[i + 1];
@@ -54,6 +54,7 @@ int main(int argc, char** argv) {
     else if (k == "--expert") expert_name = v;
     else if (k == "--lift-speed") lift_speed = std::atof(v.c_str());
     else if (k == "--carry-speed") carry_speed = std::atof(v.c_str());
+    else if (k == "--lift-inward") lift_inward = std::atof(v.c_str());
     else if (k == "--stale-targets") stale_targets = std::atoi(v.c_str());
     else if (k == "--seed") seed = std::strtoull(v.c_str(), nullptr, 10);
     else if (k == "--precond") precond = v;
@@ -132,6 +133,7 @@ int main(int argc, char** argv) {
     ClothExpertConfig ecfg = ClothExpertConfig::named(expert_name);
     if (lift_speed > 0) ecfg.lift_speed = lift_speed;
     if (carry_speed > 0) ecfg.carry_speed = carry_speed;
+    if (lift_inward >= 0) ecfg.lift_inward = lift_inward;
     if (stale_targets >= 0) ecfg.stale_targets = stale_targets != 0;
     ClothFoldExpert    expert(ecfg);
     double             final_group = 0.0, final_fixation = 0.0;  // m, summed over episodes
@@ -204,8 +206,10 @@ int main(int argc, char** argv) {
       final_fixation += fd.fixation;
       std::uint64_t fails = 0;
       for (auto c : env.failure_counts()) fails += c;
-      std::printf("episode %d: %dx%d final normalized performance %.4f  (failures so far %llu, %.1f CPU-s so far)\n", e,
-                  env.dimx(), env.dimy(), fp, static_cast<unsigned long long>(fails), step_cpu);
+      std::printf("episode %d: %dx%d final normalized performance %.4f  (failures so far %llu, %.1f CPU-s so far)"
+                  "  group %.4f m, fixation %.4f m, %.1f CPU-s\n",
+                  e, env.dimx(), env.dimy(), fp, static_cast<unsigned long long>(fails), step_cpu, fd.group, fd.fixation,
+                  episode_cpu);
       std::fflush(stdout);
     }
     const IntegratorStats& st = sum;
@@ -224,8 +228,9 @@ int main(int argc, char** argv) {
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
     std::printf("mean final normalized performance %.4f", final_perf / episodes);
     if (policy == "expert")
-      std::printf("  (expert %s: lift speed %.2f, carry speed %.2f, stale targets %d)", expert.config().name.c_str(),
-                  expert.config().lift_speed, expert.config().carry_speed, expert.config().stale_targets ? 1 : 0);
+      std::printf("  (expert %s: lift speed %.2f, lift inward %.2f, carry speed %.2f, stale targets %d)",
+                  expert.config().name.c_str(), expert.config().lift_speed, expert.config().lift_inward,
+                  expert.config().carry_speed, expert.config().stale_targets ? 1 : 0);
     std::printf("; mean final group distance %.4f m, fixation %.4f m\n", final_group / episodes, final_fixation / episodes);
     if (!episode_cpus.empty()) {  // random actions' cost is heavy-tailed: the median and the slowest episodes
       std::sort(episode_cpus.begin(), episode_cpus.end(), std::greater<>());

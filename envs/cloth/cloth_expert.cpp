@@ -28,6 +28,8 @@ ClothExpertConfig ClothExpertConfig::named(const std::string& name) {
 ClothFoldExpert::ClothFoldExpert(ClothExpertConfig cfg) : cfg_(std::move(cfg)) {
   LOOM_CHECK(cfg_.lift_speed > 0.0 && cfg_.lift_speed <= 1.0, "expert '{}': lift_speed must be in (0, 1], got {}", cfg_.name,
              cfg_.lift_speed);
+  LOOM_CHECK(cfg_.lift_inward >= 0.0 && cfg_.lift_inward <= 2.0, "expert '{}': lift_inward must be in [0, 2], got {}",
+             cfg_.name, cfg_.lift_inward);
   LOOM_CHECK(cfg_.carry_speed > 0.0 && cfg_.carry_speed <= 1.0, "expert '{}': carry_speed must be in (0, 1], got {}", cfg_.name,
              cfg_.carry_speed);
 }
@@ -61,6 +63,12 @@ void ClothFoldExpert::reset(const ClothFold& env) {
   pick_  = {pick[0], pick[1]};
   drop_  = {drop[0], drop[1]};
   pick_pos_ = {pos(pick[0]), pos(pick[1])};
+  for (std::size_t i = 0; i < 2; ++i) {  // straight up to kLiftY; with lift_inward also toward the drop corner
+    Vec3 toward = pos(drop_[i]) - pick_pos_[i];
+    toward.y()  = 0.0;
+    lift_pos_[i] = Vec3(pick_pos_[i].x(), kLiftY, pick_pos_[i].z()) +
+                   cfg_.lift_inward * (kLiftY - pick_pos_[i].y()) * toward / (toward.norm() + 1e-8);
+  }
   phase_ = 0;
 }
 
@@ -68,7 +76,6 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
   const Eigen::VectorXd x  = env.positions();
   const auto&           pk = env.pickers();
   auto pos = [&](std::int32_t p) { return Vec3(x.segment<3>(3 * p)); };
-  auto lifted = [](const Vec3& c) { return Vec3(c.x(), kLiftY, c.z()); };
 
   // DMfD takes each call's target from the phase the call starts in, then switches (either picker,
   // at most one phase per call), then acts by the new phase toward that target. So the step that
@@ -79,7 +86,7 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
   auto aim = [&] {
     for (int i = 0; i < 2; ++i) {
       const auto u = static_cast<std::size_t>(i);
-      target[u]    = phase_ <= 1 ? pick_pos_[u] : phase_ == 2 ? lifted(pick_pos_[u]) : pos(drop_[u]);
+      target[u]    = phase_ <= 1 ? pick_pos_[u] : phase_ == 2 ? lift_pos_[u] : pos(drop_[u]);
     }
   };
   aim();
@@ -102,7 +109,10 @@ void ClothFoldExpert::act(const ClothFold& env, std::span<float> out) {
     switch (phase_) {
       case 0: a = unit(d), a.y() = 0.0; break;                                               // over the corner
       case 1: a = unit(d), a.x() = a.z() = 0.0; break;                                       // down to it
-      case 2: a = cfg_.lift_speed * unit(d), a.x() = a.z() = 0.0, pick = 1.0f; break;        // pick, lift
+      case 2:                                                                                // pick, lift
+        a = cfg_.lift_speed * unit(d), pick = 1.0f;
+        if (cfg_.lift_inward == 0.0) a.x() = a.z() = 0.0;  // DMfD: straight up
+        break;
       case 3: a = cfg_.carry_speed * unit(d), a.y() = 0.0, pick = 1.0f; break;               // carry (DMfD: half speed)
       default: a = d, a.y() = 0.0; break;                                                    // released: raw offset
     }

@@ -35,6 +35,9 @@ struct ClothExpertConfig {
   double      lift_speed  = 0.5;   // phase 2's upward action (normalized: 1 = 0.01 m per frame = 1 m/s)
   double      carry_speed = 0.5;   // phase 3's action length (DMfD: half a unit vector)
   bool        stale_targets = true;  // DMfD: each step aims at the target of the phase it starts in
+  // Phase 2 also moves the picker toward its drop corner by this fraction of the lift's height
+  // (the lift then aims there, in 3-D); 0 = DMfD's straight-up lift.
+  double      lift_inward = 0.0;
 
   static ClothExpertConfig gentle() { return {}; }
   static ClothExpertConfig dmfd() { return {.name = "dmfd", .lift_speed = 1.0}; }  // the reference expert
@@ -56,6 +59,7 @@ class ClothFoldExpert {
   ClothExpertConfig              cfg_;
   std::array<std::int32_t, 2>    pick_{}, drop_{};  // per picker
   std::array<Eigen::Vector3d, 2> pick_pos_;         // pick corners at reset
+  std::array<Eigen::Vector3d, 2> lift_pos_;         // phase 2's targets
   int                            phase_ = 0;
 };
 

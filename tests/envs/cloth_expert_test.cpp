@@ -120,5 +120,56 @@ TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
   EXPECT_THROW(ClothFoldExpert{bad}, Error);
 }
 
+// lift_inward (a sweep knob, not a named config): phase 2 then also moves toward the drop corner,
+// at 45 degrees for lift_inward = 1; 0 keeps DMfD's straight-up lift.
+TEST(ClothFoldExpert, LiftInwardMovesTowardTheDropCorner) {
+  ClothFoldConfig cfg = ClothFoldConfig::cpu();
+  cfg.max_side_sg     = 64;
+  struct Lift {
+    double xz = 0.0, up = 0.0, to_drop = 0.0;  // picker 0's second phase-2 action: |xz|, y, cosine to its drop corner
+    bool   carried = false;
+  };
+  auto run = [&](double inward) {
+    Batch<ClothFold> batch(cfg, 1);
+    ClothFold&       env  = batch.env(0);
+    const Slot       slot = batch.buffers().slot(0);
+    env.reset(17, slot);
+    ClothExpertConfig ec = ClothExpertConfig::gentle();
+    ec.lift_inward       = inward;
+    ClothFoldExpert expert(ec);
+    expert.reset(env);
+    std::vector<float> a(8);
+    Lift               lift;
+    for (int t = 0, in_lift = 0; t < 30 && expert.phase() < 3; ++t) {
+      expert.act(env, a);
+      if (expert.phase() == 2 && ++in_lift == 2) {  // the first lift step still aims at the pick corner
+        const std::int32_t c = env.held()[0];
+        const Eigen::VectorXd x0 = env.initial_positions();
+        auto at = [&](std::int32_t i) { return Eigen::Vector3d(x0.segment<3>(3 * i)); };
+        const std::int32_t g1 = env.dimx() - 1, g2 = env.dimx() * env.dimy() - 1;
+        const std::int32_t d  = (at(g1) - at(c)).norm() < (at(g2) - at(c)).norm() ? g1 : g2;
+        const Eigen::Vector2d act(a[0], a[2]), toward(at(d).x() - at(c).x(), at(d).z() - at(c).z());
+        lift.xz      = act.norm();
+        lift.up      = a[1];
+        lift.to_drop = act.dot(toward) / (act.norm() * toward.norm() + 1e-12);
+      }
+      EXPECT_FALSE(env.step(a, slot).failed) << env.last_failure();
+    }
+    lift.carried = expert.phase() == 3;
+    return lift;
+  };
+  const Lift straight = run(0.0), diagonal = run(1.0);
+  EXPECT_EQ(straight.xz, 0.0);
+  EXPECT_NEAR(straight.up, 0.5, 0.01);
+  EXPECT_GT(diagonal.to_drop, 0.98);
+  EXPECT_NEAR(diagonal.xz / diagonal.up, 1.0, 0.35);  // about 45 degrees (the target is 0.2 m up and 0.2 m in)
+  EXPECT_NEAR(std::hypot(diagonal.xz, diagonal.up), 0.5, 0.01);
+  EXPECT_TRUE(straight.carried);
+  EXPECT_TRUE(diagonal.carried);
+  ClothExpertConfig bad = ClothExpertConfig::gentle();
+  bad.lift_inward       = -0.1;
+  EXPECT_THROW(ClothFoldExpert{bad}, Error);
+}
+
 }  // namespace
 }  // namespace loom::envs::cloth
