@@ -14,16 +14,25 @@
 namespace loom::envs::cloth {
 namespace {
 
+// One env reset to variation seed 17 and an expert reset on it.
+struct ExpertEpisode {
+  Batch<ClothFold> batch;
+  ClothFold&       env;
+  Slot             slot;
+  ClothFoldExpert  expert;
+  ExpertEpisode(const ClothFoldConfig& cfg, const ClothExpertConfig& ec)
+      : batch(cfg, 1), env(batch.env(0)), slot(batch.buffers().slot(0)), expert(ec) {
+    env.reset(17, slot);
+    expert.reset(env);
+  }
+};
+
 TEST(ClothFoldExpert, PicksTheGaCornersAndCarriesThemUp) {
   ClothFoldConfig cfg = ClothFoldConfig::cpu();
   cfg.max_side_sg     = 64;  // 15..16 particles per side
   cfg.privileged      = true;
-  Batch<ClothFold> batch(cfg, 1);
-  ClothFold&       env  = batch.env(0);
-  const Slot       slot = batch.buffers().slot(0);
-  env.reset(17, slot);
-  ClothFoldExpert expert;
-  expert.reset(env);
+  ExpertEpisode      ep(cfg, ClothExpertConfig{});
+  auto&              [batch, env, slot, expert] = ep;
   std::vector<float> a(8);
   int                t = 0;
   for (; t < 14 && expert.phase() < 3; ++t) {
@@ -64,12 +73,8 @@ TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
     std::array<std::int32_t, 2> held{};
   };
   auto run = [&](const ClothExpertConfig& ec) {
-    Batch<ClothFold> batch(cfg, 1);
-    ClothFold&       env  = batch.env(0);
-    const Slot       slot = batch.buffers().slot(0);
-    env.reset(17, slot);
-    ClothFoldExpert expert(ec);
-    expert.reset(env);
+    ExpertEpisode      ep(cfg, ec);
+    auto&              [batch, env, slot, expert] = ep;
     std::vector<float> a(8);
     Lift               lift;
     for (int t = 0, prev = 0; t < 20 && expert.phase() < 3; ++t) {
@@ -130,14 +135,10 @@ TEST(ClothFoldExpert, LiftInwardMovesTowardTheDropCorner) {
     bool   carried = false;
   };
   auto run = [&](double inward) {
-    Batch<ClothFold> batch(cfg, 1);
-    ClothFold&       env  = batch.env(0);
-    const Slot       slot = batch.buffers().slot(0);
-    env.reset(17, slot);
     ClothExpertConfig ec = ClothExpertConfig::gentle();
     ec.lift_inward       = inward;
-    ClothFoldExpert expert(ec);
-    expert.reset(env);
+    ExpertEpisode      ep(cfg, ec);
+    auto&              [batch, env, slot, expert] = ep;
     std::vector<float> a(8);
     Lift               lift;
     for (int t = 0, in_lift = 0; t < 30 && expert.phase() < 3; ++t) {
