@@ -27,6 +27,15 @@ struct ExpertEpisode {
   }
 };
 
+Eigen::Vector3d particle(const Eigen::VectorXd& x, std::int32_t i) { return Eigen::Vector3d(x.segment<3>(3 * i)); }
+
+// The drop corner paired with pick corner c: the nearer G_b corner of the grid at reset.
+std::int32_t drop_corner(const ClothFold& env, std::int32_t c) {
+  const Eigen::VectorXd x0 = env.initial_positions();
+  const std::int32_t    g1 = env.dimx() - 1, g2 = env.dimx() * env.dimy() - 1;
+  return (particle(x0, g1) - particle(x0, c)).norm() < (particle(x0, g2) - particle(x0, c)).norm() ? g1 : g2;
+}
+
 TEST(ClothFoldExpert, PicksTheGaCornersAndCarriesThemUp) {
   ClothFoldConfig cfg = ClothFoldConfig::cpu();
   cfg.max_side_sg     = 64;  // 15..16 particles per side
@@ -86,14 +95,12 @@ TEST(ClothFoldExpert, GentleLiftsAtHalfTheReferenceSpeed) {
         const std::int32_t     c = env.held()[0];  // a pick corner; its drop corner is the nearer G_b corner
         const Eigen::VectorXd  x = env.positions(), x0 = env.initial_positions();
         auto xz = [](const Eigen::Vector3d& v) { return Eigen::Vector2d(v.x(), v.z()); };
-        const std::int32_t g1 = env.dimx() - 1, g2 = env.dimx() * env.dimy() - 1;
-        auto at = [&](const Eigen::VectorXd& v, std::int32_t i) { return Eigen::Vector3d(v.segment<3>(3 * i)); };
-        const std::int32_t d = (at(x0, g1) - at(x0, c)).norm() < (at(x0, g2) - at(x0, c)).norm() ? g1 : g2;
+        const std::int32_t d = drop_corner(env, c);
         const Eigen::Vector2d act(a[0], a[2]);
         auto cosine = [&](const Eigen::Vector2d& v) { return act.dot(v) / (act.norm() * v.norm() + 1e-12); };
         lift.carry_y = p.y();
-        lift.to_pick = cosine(xz(at(x0, c)) - xz(p));
-        lift.to_drop = cosine(xz(at(x, d)) - xz(p));
+        lift.to_pick = cosine(xz(particle(x0, c)) - xz(p));
+        lift.to_drop = cosine(xz(particle(x, d)) - xz(p));
       }
       prev = expert.phase();
       EXPECT_FALSE(env.step(a, slot).failed) << env.last_failure();
@@ -146,10 +153,8 @@ TEST(ClothFoldExpert, LiftInwardMovesTowardTheDropCorner) {
       if (expert.phase() == 2 && ++in_lift == 2) {  // the first lift step still aims at the pick corner
         const std::int32_t c = env.held()[0];
         const Eigen::VectorXd x0 = env.initial_positions();
-        auto at = [&](std::int32_t i) { return Eigen::Vector3d(x0.segment<3>(3 * i)); };
-        const std::int32_t g1 = env.dimx() - 1, g2 = env.dimx() * env.dimy() - 1;
-        const std::int32_t d  = (at(g1) - at(c)).norm() < (at(g2) - at(c)).norm() ? g1 : g2;
-        const Eigen::Vector2d act(a[0], a[2]), toward(at(d).x() - at(c).x(), at(d).z() - at(c).z());
+        const Eigen::Vector3d pc = particle(x0, c), pd = particle(x0, drop_corner(env, c));
+        const Eigen::Vector2d act(a[0], a[2]), toward(pd.x() - pc.x(), pd.z() - pc.z());
         lift.xz      = act.norm();
         lift.up      = a[1];
         lift.to_drop = act.dot(toward) / (act.norm() * toward.norm() + 1e-12);
