@@ -18,7 +18,7 @@
 // 7-10 cm before the carry starts; FleX's position-based cloth evidently does not (its expert
 // scores ~0.71). `gentle` (the default) lifts at half speed, and the same rule ends its lift at
 // 0.17 m (0.05 -> 0.09 -> 0.13 -> 0.17): G_b moves 4.2 cm, what a catenary model of an
-// inextensible cloth on a Coulomb ground predicts for that height (4.1). `dmfd` is the exact
+// inextensible cloth on a Coulomb ground predicts for that height (4.1 cm). `dmfd` is the exact
 // reference. Measurements: envs/cloth/README.md, "The expert's lift" and "Why the fixed half moves".
 #pragma once
 
