@@ -72,3 +72,5 @@ loom_add_test(tools_train_cli_test SOURCES tools/train_cli_test.cpp tools/eval_c
               tools/train_cli_util.cpp LIBS loom_envs loom_runtime nlohmann_json::nlohmann_json opencv_core
               opencv_imgproc opencv_videoio)
 loom_add_test(models_zoo_test SOURCES models/zoo_test.cpp LIBS loom_models)
+# tools/cloth_sample.sh (resume, reproducibility, refusals) on the debug build's bench program
+add_test(NAME cloth_sample_script COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tools/cloth_sample_test.sh $<TARGET_FILE:loom_cloth_bench>)

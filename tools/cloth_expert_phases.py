@@ -20,6 +20,9 @@ h = a (cosh(d/a) - 1), the hanging length s = a sinh(d/a) and L_g = L - s, the p
 G_b included, has slid by s - d: the length the arc holds beyond its span. Quasi-static, one
 number per episode from L (from |perf_init| and dimx) and h (the held corners' height when the
 carry starts). A cloth that stretches (as FleX's position-based cloth does under load) slides less.
+
+The last line is the mean and standard error of the final normalized performance over every
+finished episode in the files, traced or not, each episode counted once (tools/cloth_sample.sh).
 """
 import math
 import re
@@ -88,6 +91,28 @@ def episodes(paths, mu):
                     steps = []
 
 
+def final_scores(paths):
+    """{episode: (score, path)} over every finished episode in the files, traced or not.
+
+    The same episode in two files (a rerun) must have the same score: a different one means the
+    files come from different configurations, which one sample must not mix."""
+    scores = {}
+    for path in paths:
+        if path == "-":
+            continue
+        with open(path) as f:
+            for line in f:
+                m = END.match(line)
+                if not m:
+                    continue
+                e, score = int(m[1]), float(m[4])
+                if e in scores and scores[e][0] != score:
+                    sys.exit(f"episode {e}: final normalized performance {scores[e][0]} in {scores[e][1]} "
+                             f"but {score} in {path}: these files are not one configuration's sample")
+                scores.setdefault(e, (score, path))
+    return scores
+
+
 def mean_of(rows, key):
     xs = [r[key] for r in rows if r[key] is not None and not math.isnan(r[key])]
     return statistics.mean(xs) if xs else float("nan")
@@ -119,6 +144,14 @@ def main():
         print(f"{label:8} {len(b):9d}  {mean_of(b, 'score'):.3f}  {mean_of(b, 'group0'):.3f}"
               f"    {mean_of(b, 'group'):.3f}  {mean_of(b, 'fix'):.3f}"
               f"     {mean_of(b, 'fix_lift'):.3f}                {mean_of(b, 'catenary'):.3f}     {sum(r['early'] for r in b)}")
+    scores = final_scores(args)
+    if scores:
+        xs = [v[0] for v in scores.values()]
+        se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
+        missing = [e for e in range(max(scores) + 1) if e not in scores]
+        print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
+              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {min(scores)}-{max(scores)}"
+              + (f", missing {', '.join(map(str, missing))}" if missing else ""))
 
 
 if __name__ == "__main__":
