@@ -26,6 +26,13 @@ add_library(Xsmm::xsmm UNKNOWN IMPORTED)
 set_target_properties(Xsmm::xsmm PROPERTIES
   IMPORTED_LOCATION "${XSMM_LIBRARY}" INTERFACE_INCLUDE_DIRECTORIES "${XSMM_INCLUDE_DIR}"
   INTERFACE_LINK_LIBRARIES "OpenBLAS::openblas;pthread;rt;dl;m")
+# CHOLMOD (SuiteSparse, installed beside SUNDIALS' KLU): measured against the cloth's line Cholesky
+# by loom_cloth_cholmod_bench only.
+find_path(CHOLMOD_INCLUDE_DIR cholmod.h PATH_SUFFIXES suitesparse REQUIRED)
+find_library(CHOLMOD_LIBRARY NAMES cholmod REQUIRED)
+add_library(SuiteSparse::cholmod UNKNOWN IMPORTED)
+set_target_properties(SuiteSparse::cholmod PROPERTIES
+  IMPORTED_LOCATION "${CHOLMOD_LIBRARY}" INTERFACE_INCLUDE_DIRECTORIES "${CHOLMOD_INCLUDE_DIR}")
 find_package(GTest REQUIRED)                                    # GTest::gtest, GTest::gtest_main
 find_package(benchmark REQUIRED)                                # benchmark::benchmark
 

@@ -25,3 +25,8 @@ set_source_files_properties(fast_nvector.cpp PROPERTIES COMPILE_OPTIONS "-ffp-co
 # Benchmark / stress program (not a test): see envs/cloth/README.md for the commands.
 add_executable(loom_cloth_bench cloth_bench.cpp)
 target_link_libraries(loom_cloth_bench PRIVATE loom_cloth loom_envs loom_warnings)
+
+# Benchmark: the line Cholesky against CHOLMOD's supernodal sparse Cholesky on the preconditioner's
+# pattern (envs/cloth/README.md, "Sparse direct alternatives").
+add_executable(loom_cloth_cholmod_bench cholmod_bench.cpp)
+target_link_libraries(loom_cloth_cholmod_bench PRIVATE loom_cloth SuiteSparse::cholmod OpenBLAS::openblas loom_warnings)
