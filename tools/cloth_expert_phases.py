@@ -113,6 +113,16 @@ def final_scores(paths):
     return scores
 
 
+def ranges(ids):
+    """[0, 1, 2, 5, 7, 8] -> '0-2, 5, 7-8'."""
+    runs, start = [], ids[0]
+    for prev, cur in zip(ids, ids[1:] + [None]):
+        if cur is None or cur != prev + 1:
+            runs.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = cur
+    return ", ".join(runs)
+
+
 def mean_of(rows, key):
     xs = [r[key] for r in rows if r[key] is not None and not math.isnan(r[key])]
     return statistics.mean(xs) if xs else float("nan")
@@ -148,10 +158,8 @@ def main():
     if scores:
         xs = [v[0] for v in scores.values()]
         se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
-        missing = [e for e in range(max(scores) + 1) if e not in scores]
         print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
-              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {min(scores)}-{max(scores)}"
-              + (f", missing {', '.join(map(str, missing))}" if missing else ""))
+              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {ranges(sorted(scores))}")
 
 
 if __name__ == "__main__":
