@@ -140,8 +140,20 @@ def main():
     if not args:
         sys.exit(__doc__)
     rows = list(episodes(args, mu))
-    if not rows:
-        sys.exit("no traced episodes found (run loom_cloth_bench with --policy expert --trace 1)")
+    scores = final_scores(args)
+    if not rows and not scores:
+        sys.exit("no finished episodes found (run loom_cloth_bench with --policy expert [--trace 1])")
+    if rows:
+        print_width_table(rows)
+    if scores:
+        xs = [v[0] for v in scores.values()]
+        se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
+        print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
+              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {ranges(sorted(scores))}")
+
+
+def print_width_table(rows):
+    """Per cloth width: the traced episodes' score, distances, drag after the lift and the catenary model."""
     bins = sorted({r["dimx"] for r in rows})
     # the cpu preset's widths (16..31) in three bins; the softgym preset's (60..119) in three as well
     edges = ((16, 20), (21, 25), (26, 31)) if bins[-1] <= 31 else ((60, 79), (80, 99), (100, 119))
@@ -154,12 +166,6 @@ def main():
         print(f"{label:8} {len(b):9d}  {mean_of(b, 'score'):.3f}  {mean_of(b, 'group0'):.3f}"
               f"    {mean_of(b, 'group'):.3f}  {mean_of(b, 'fix'):.3f}"
               f"     {mean_of(b, 'fix_lift'):.3f}                {mean_of(b, 'catenary'):.3f}     {sum(r['early'] for r in b)}")
-    scores = final_scores(args)
-    if scores:
-        xs = [v[0] for v in scores.values()]
-        se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
-        print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
-              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {ranges(sorted(scores))}")
 
 
 if __name__ == "__main__":
