@@ -7,12 +7,13 @@
 # Why. At the reference resolution one expert episode takes 3-14 CPU-minutes (100: ~10 CPU-hours),
 # longer than a session. Each episode E runs as `loom_cloth_bench --policy expert --episodes 1
 # --first E --steps 100 --seed S --trace 1 BENCH_FLAGS` (--first replays episode E of a longer run
-# exactly; --steps shortens episodes, for tests), written to OUT_DIR/ep_E.txt only when it has finished (a killed run leaves no partial
-# file), so a rerun with the same arguments does only the missing episodes. Episodes already in
-# any OUT_DIR/*.txt (e.g. the log of an earlier multi-episode run) count as done. The flags are
-# recorded in OUT_DIR/flags on the first run; a rerun with other flags is refused, so one sample is
-# one configuration. At the end: tools/cloth_expert_phases.py over OUT_DIR/*.txt (per-width table,
-# mean and standard error over all episodes).
+# exactly; --steps shortens episodes, for tests) and becomes OUT_DIR/ep_E.txt only when it has
+# finished (a killed run leaves no ep_E.txt for an unfinished episode), so a rerun with the same
+# arguments does only the missing episodes. Episodes already in any OUT_DIR/*.txt (e.g. the log of
+# an earlier multi-episode run) count as done. The flags are recorded in OUT_DIR/flags on the first
+# run; a rerun with other flags is refused, so one sample is one configuration. At the end:
+# tools/cloth_expert_phases.py over OUT_DIR/*.txt (per-width table of the traced episodes, mean and
+# standard error over all finished ones).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 
