@@ -63,6 +63,8 @@ def cloth_length(group0, dimx):
 
 
 def episodes(paths, mu):
+    """Every finished episode in the files, in order: its index, score and file, plus (when the
+    episode was traced) the per-phase quantities of the width table."""
     for path in paths:
         steps = []
         with (sys.stdin if path == "-" else open(path)) as f:
@@ -72,44 +74,40 @@ def episodes(paths, mu):
                     steps.append((float(m[1]), float(m[2]), int(m[10]), 0.5 * (float(m[5]) + float(m[8]))))
                     continue
                 m = END.match(line)
-                if m and steps:
+                if not m:
+                    continue
+                row = {"episode": int(m[1]), "score": float(m[4]), "path": path, "traced": bool(steps)}
+                if steps:
                     phases = [s[2] for s in steps]
                     carry = phases.index(3) if 3 in phases else None
                     release = phases.index(4) if 4 in phases else None
                     dimx = int(m[2])
                     lift = steps[carry][3] - PICK_HEIGHT + CORNER_HEIGHT if carry is not None else None
-                    yield {
+                    row.update({
                         "dimx": dimx,
-                        "score": float(m[4]),
                         "group0": steps[0][0],
                         "group": steps[-1][0],
                         "fix": steps[-1][1],
                         "fix_lift": steps[carry][1] if carry is not None else None,
                         "catenary": catenary_slide(cloth_length(steps[0][0], dimx), lift, mu) if lift else None,
                         "early": release is not None and release < 91,
-                    }
-                    steps = []
+                    })
+                yield row
+                steps = []
 
 
-def final_scores(paths):
-    """{episode: (score, path)} over every finished episode in the files, traced or not.
+def final_scores(rows):
+    """{episode: (score, path)}, each episode once.
 
     The same episode in two files (a rerun) must have the same score: a different one means the
     files come from different configurations, which one sample must not mix."""
     scores = {}
-    for path in paths:
-        if path == "-":
-            continue
-        with open(path) as f:
-            for line in f:
-                m = END.match(line)
-                if not m:
-                    continue
-                e, score = int(m[1]), float(m[4])
-                if e in scores and scores[e][0] != score:
-                    sys.exit(f"episode {e}: final normalized performance {scores[e][0]} in {scores[e][1]} "
-                             f"but {score} in {path}: these files are not one configuration's sample")
-                scores.setdefault(e, (score, path))
+    for r in rows:
+        e, score, path = r["episode"], r["score"], r["path"]
+        if e in scores and scores[e][0] != score:
+            sys.exit(f"episode {e}: final normalized performance {scores[e][0]} in {scores[e][1]} "
+                     f"but {score} in {path}: these files are not one configuration's sample")
+        scores.setdefault(e, (score, path))
     return scores
 
 
@@ -139,17 +137,17 @@ def main():
         del args[i:i + 2]
     if not args:
         sys.exit(__doc__)
-    rows = list(episodes(args, mu))
-    scores = final_scores(args)
-    if not rows and not scores:
+    finished = list(episodes(args, mu))
+    if not finished:
         sys.exit("no finished episodes found (run loom_cloth_bench with --policy expert [--trace 1])")
-    if rows:
-        print_width_table(rows)
-    if scores:
-        xs = [v[0] for v in scores.values()]
-        se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
-        print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
-              f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {ranges(sorted(scores))}")
+    scores = final_scores(finished)
+    traced = [r for r in finished if r["traced"]]
+    if traced:
+        print_width_table(traced)
+    xs = [v[0] for v in scores.values()]
+    se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
+    print(f"all finished episodes (traced or not, each once): {len(xs)}, mean final normalized performance "
+          f"{statistics.mean(xs):.4f} (se {se:.4f}); episodes {ranges(sorted(scores))}")
 
 
 def print_width_table(rows):
