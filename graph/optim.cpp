@@ -35,36 +35,44 @@ void ema_block(float* __restrict w, const float* __restrict p, std::int64_t n, f
 }  // namespace
 
 AdamW::AdamW(ParamStore& params, const AdamWConfig& cfg) : params_(params), cfg_(cfg) {
-  for (const ParamStore::Entry& e : params_) {
-    m_.add(e.name, e.shape);
-    v_.add(e.name, e.shape);
+  for (ParamStore::Entry& e : params_) entries_.push_back(&e);
+  for (const ParamStore::Entry* e : entries_) {
+    m_.add(e->name, e->shape);
+    v_.add(e->name, e->shape);
   }
-  wd_.assign(params_.size(), cfg_.weight_decay);
+  wd_.assign(entries_.size(), cfg_.weight_decay);
+}
+
+AdamW::AdamW(ParamStore& params, const AdamWConfig& cfg, const std::vector<std::string>& names)
+    : params_(params), cfg_(cfg) {
+  for (const std::string& n : names) {
+    if (!params_.contains(n)) fail("AdamW: no parameter named '{}' in the store", n);
+    if (m_.contains(n)) fail("AdamW: parameter '{}' named twice", n);
+    entries_.push_back(&params_.at(n));
+    m_.add(n, entries_.back()->shape);
+    v_.add(n, entries_.back()->shape);
+  }
+  wd_.assign(entries_.size(), cfg_.weight_decay);
 }
 
 void AdamW::set_weight_decay(const std::string& name, double weight_decay) {
-  std::size_t i = 0;
-  for (const ParamStore::Entry& e : params_) {
-    if (e.name == name) {
+  for (std::size_t i = 0; i < entries_.size(); ++i) {
+    if (entries_[i]->name == name) {
       wd_[i] = weight_decay;
       return;
     }
-    ++i;
   }
   fail("AdamW: no parameter named '{}' to set the weight decay of", name);
 }
 
 double AdamW::weight_decay(const std::string& name) const {
-  std::size_t i = 0;
-  for (const ParamStore::Entry& e : params_) {
-    if (e.name == name) return wd_[i];
-    ++i;
-  }
+  for (std::size_t i = 0; i < entries_.size(); ++i)
+    if (entries_[i]->name == name) return wd_[i];
   fail("AdamW: no parameter named '{}'", name);
 }
 
 void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& par, double lr) {
-  if (grads.size() != params_.size()) fail("AdamW::step: {} gradients for {} parameters", grads.size(), params_.size());
+  if (grads.size() != entries_.size()) fail("AdamW::step: {} gradients for {} parameters", grads.size(), entries_.size());
   if (lr < 0) lr = cfg_.lr;
   ++step_;
   const double bc1       = 1.0 - std::pow(cfg_.beta1, static_cast<double>(step_));
@@ -74,8 +82,8 @@ void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& 
   const float  one_m_b1 = static_cast<float>(1.0 - cfg_.beta1), one_m_b2 = static_cast<float>(1.0 - cfg_.beta2);
   const float  eps = static_cast<float>(cfg_.eps), bc2s = static_cast<float>(bc2_sqrt);
 
-  std::size_t i = 0;
-  for (ParamStore::Entry& e : params_) {
+  for (std::size_t i = 0; i < entries_.size(); ++i) {
+    ParamStore::Entry&           e = *entries_[i];
     const std::span<const float> g = grads[i];
     if (static_cast<std::int64_t>(g.size()) != e.value.size())
       fail("AdamW::step: gradient of '{}' has {} values, the parameter {}", e.name, g.size(), e.value.size());
@@ -87,7 +95,6 @@ void AdamW::step(std::span<const std::span<const float>> grads, const Parallel& 
     blocks(par, e.value.size(), [&](std::int64_t lo, std::int64_t hi) {
       adamw_block(p + lo, m + lo, v + lo, gp + lo, hi - lo, decay, b1, one_m_b1, b2, one_m_b2, step_size, bc2s, eps);
     });
-    ++i;
   }
 }
 

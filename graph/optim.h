@@ -28,8 +28,12 @@ struct AdamWConfig {
 class AdamW {
  public:
   AdamW(ParamStore& params, const AdamWConfig& cfg);
+  // Updates only the named entries of `params` (in this order), so several optimizers (an actor's,
+  // a critic's) can share one store with parameters that no optimizer steps (target networks).
+  AdamW(ParamStore& params, const AdamWConfig& cfg, const std::vector<std::string>& names);
 
-  // grads[i] is the gradient of the i-th store entry (store order); lr overrides cfg.lr if >= 0.
+  // grads[i] is the gradient of the i-th updated entry (store order, or the names' order); lr
+  // overrides cfg.lr if >= 0.
   void step(std::span<const std::span<const float>> grads, const Parallel& par, double lr = -1.0);
   // Per-parameter weight decay (PyTorch's param groups): every parameter starts at
   // cfg.weight_decay; set_weight_decay gives one its own rate, exclude_from_weight_decay sets 0
@@ -46,6 +50,7 @@ class AdamW {
 
  private:
   ParamStore&       params_;
+  std::vector<ParamStore::Entry*> entries_;  // the updated parameters
   AdamWConfig       cfg_;
   ParamStore        m_, v_;
   std::vector<double> wd_;  // weight decay per parameter (store order)

@@ -99,6 +99,13 @@ std::span<const float> Program::value(Tensor t) const {
   return {data_of(t.id()), static_cast<std::size_t>(t.numel())};
 }
 
+std::span<float> Program::output(Tensor t) {
+  LOOM_CHECK(&t.graph() == &g_, "Program::output: tensor of another graph");
+  if (!output_[static_cast<std::size_t>(t.id())])
+    fail("Program::output: node {} ({}) is not an output of this program", t.id(), t.node().op_name());
+  return {data_of(t.id()), static_cast<std::size_t>(t.numel())};
+}
+
 void Program::run(const Parallel& par, bool reference) {
   LOOM_CHECK(par.workers() <= workers_, "program compiled for {} workers, run with {}", workers_, par.workers());
   static const SerialParallel serial;

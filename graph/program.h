@@ -38,6 +38,8 @@ class Program {
   std::span<float>       input(Tensor t);                // write before run()
   std::span<float>       input(const std::string& name);
   std::span<const float> value(Tensor t) const;          // an output or input, valid after run()
+  // An output to change in place before it is read (a gradient all-reduced across processes).
+  std::span<float>       output(Tensor t);
 
   void run(const Parallel& par, bool reference = false);
   // Frozen-parameter programs: the next run recomputes what ops keep from the parameters.

@@ -45,11 +45,14 @@ bool ObsFeeder::needed_at_inference(const std::string& field) const {
   return std::find(inference_fields_.begin(), inference_fields_.end(), field) != inference_fields_.end();
 }
 
-void ObsFeeder::fill_vector(std::span<float> dst, const std::string& field, std::span<const float> raw, int dim,
+void ObsFeeder::fill_vector(std::span<float> dst, const std::string& field, const FieldView& view, int dim,
                             std::span<const std::int64_t> rows) const {
   const auto&       n = norm_.at(field);
   const std::size_t d = static_cast<std::size_t>(dim);
   LOOM_CHECK(n.dim() == dim, "normalizer of '{}' has {} dims, the policy reads {}", field, n.dim(), dim);
+  if (view.row_elements() != d)
+    fail("observation field '{}' has {} values per step, the policy reads {}", field, view.row_elements(), dim);
+  const auto raw = view.f32(field);
   for (std::size_t r = 0; r < rows.size(); ++r) {
     const std::size_t src = static_cast<std::size_t>(rows[r]) * d;
     LOOM_CHECK(src + d <= raw.size(), "observation field '{}': row {} past the data ({} values)", field, rows[r], raw.size());
@@ -57,9 +60,12 @@ void ObsFeeder::fill_vector(std::span<float> dst, const std::string& field, std:
   }
 }
 
-void ObsFeeder::fill_images(std::span<float> dst, const ObsRows& src, std::span<const std::int64_t> rows, bool training,
-                            graph::Rng* rng) const {
-  const int         s = src.image_size, c = cfg_.image.crop;
+void ObsFeeder::fill_images(std::span<float> dst, const std::string& field, const FieldView& src,
+                            std::span<const std::int64_t> rows, bool training, graph::Rng* rng) const {
+  if (src.row_shape.size() != 3 || src.row_shape[0] != src.row_shape[1] || src.row_shape[2] != 3)
+    fail("image field '{}' must be [rows, S, S, 3] RGB", field);
+  const auto        images = src.u8(field);
+  const int         s = static_cast<int>(src.row_shape[0]), c = cfg_.image.crop;
   const std::size_t in = static_cast<std::size_t>(s) * s * 3, out = static_cast<std::size_t>(3) * c * c;
   LOOM_CHECK(s == cfg_.image.image_size, "images are {}x{}, the policy was configured for {}x{}", s, s,
              cfg_.image.image_size, cfg_.image.image_size);
@@ -71,12 +77,12 @@ void ObsFeeder::fill_images(std::span<float> dst, const ObsRows& src, std::span<
       left = static_cast<int>(rng->below(static_cast<std::uint32_t>(s - c + 1)));
     }
     const std::size_t at = static_cast<std::size_t>(rows[r]) * in;
-    LOOM_CHECK(at + in <= src.images.size(), "image row {} past the data", rows[r]);
-    crop_image(src.images.subspan(at, in), s, top, left, c, dst.subspan(r * out, out));
+    LOOM_CHECK(at + in <= images.size(), "image row {} past the data", rows[r]);
+    crop_image(images.subspan(at, in), s, top, left, c, dst.subspan(r * out, out));
   }
 }
 
-void ObsFeeder::fill(graph::Program& prog, const ObsRows& src, std::span<const std::int64_t> rows, bool training,
+void ObsFeeder::fill(graph::Program& prog, const FieldBatch& src, std::span<const std::int64_t> rows, bool training,
                      graph::Rng* rng) const {
   LOOM_CHECK(!training || rng != nullptr, "ObsFeeder::fill: training needs a random stream");
   for (const auto& f : fields_) {
@@ -86,13 +92,9 @@ void ObsFeeder::fill(graph::Program& prog, const ObsRows& src, std::span<const s
       std::fill(dst.begin(), dst.end(), 0.0f);
       continue;
     }
-    if (f.kind == models::ObsFieldSpec::Kind::image) {
-      fill_images(dst, src, rows, training, rng);
-    } else {
-      const auto raw = f.name == "state" ? src.state : f.name == "agent_pos" ? src.agent_pos : std::span<const float>{};
-      if (raw.empty()) fail("observation field '{}' is needed but was not provided", f.name);
-      fill_vector(dst, f.name, raw, f.dim, rows);
-    }
+    if (!src.has(f.name)) fail("observation field '{}' is needed but was not provided", f.name);
+    if (f.kind == models::ObsFieldSpec::Kind::image) fill_images(dst, f.name, src.at(f.name), rows, training, rng);
+    else fill_vector(dst, f.name, src.at(f.name), f.dim, rows);
   }
   // Modality masks: training drops each modality's features with its rate (no rescaling, so a
   // dropped block looks exactly like an absent one at inference); inference keeps present

@@ -18,16 +18,9 @@
 #include "graph/rng.h"
 #include "models/normalizer.h"
 #include "models/policy/obs_encoder.h"
+#include "runtime/data/field_batch.h"
 
 namespace loom::runtime {
-
-// Raw per-row observation fields, rows of one stream (demonstration frames or env history).
-struct ObsRows {
-  std::span<const float>        state;      // [rows, obs_dim] px
-  std::span<const float>        agent_pos;  // [rows, agent_dim] px
-  std::span<const std::uint8_t> images;     // [rows, S, S, 3]
-  int                           image_size = 0;
-};
 
 // The normalizers of the policy's vector fields, by field name ("state", "agent_pos").
 using FieldNormalizers = std::map<std::string, models::FieldNormalizer>;
@@ -36,20 +29,23 @@ class ObsFeeder {
  public:
   ObsFeeder(const models::PolicyConfig& cfg, const models::ObsEncoderGraph& enc, const FieldNormalizers& norm);
 
-  // Sample i's step k reads row rows_of(i, k) of `src` (B * To row indices, sample-major).
+  // Sample i's step k reads row rows[i * To + k] of the fields of `src` (the policy's input names:
+  // vector fields [rows, dim] in raw units, images [rows, S, S, 3] u8).
   // training: random crops and dropout masks from `rng`; otherwise centre crops and the inference
   // masks (1 for present modalities, 0 for absent ones; absent fields are not read and get zeros).
-  void fill(graph::Program& prog, const ObsRows& src, std::span<const std::int64_t> rows, bool training,
+  void fill(graph::Program& prog, const FieldBatch& src, std::span<const std::int64_t> rows, bool training,
             graph::Rng* rng) const;
 
   // Whether field "obs.<name>" is read at inference (absent-at-inference modalities' fields are not).
   bool needed_at_inference(const std::string& field) const;
+  // The fields read at inference, in the encoder's order.
+  const std::vector<std::string>& inference_fields() const { return inference_fields_; }
 
  private:
-  void fill_vector(std::span<float> dst, const std::string& field, std::span<const float> raw, int dim,
+  void fill_vector(std::span<float> dst, const std::string& field, const FieldView& raw, int dim,
                    std::span<const std::int64_t> rows) const;
-  void fill_images(std::span<float> dst, const ObsRows& src, std::span<const std::int64_t> rows, bool training,
-                   graph::Rng* rng) const;
+  void fill_images(std::span<float> dst, const std::string& field, const FieldView& src,
+                   std::span<const std::int64_t> rows, bool training, graph::Rng* rng) const;
 
   models::PolicyConfig                  cfg_;
   std::vector<models::ObsFieldSpec>     fields_;

@@ -71,7 +71,7 @@ struct PolicyRunner::Impl {
     // the weights are fixed from here on: kernels may keep what they derive from them
     prog_enc = std::make_unique<graph::Program>(g_enc, std::vector<graph::Tensor>{enc_out}, ps_enc,
                                                 graph::CompileOptions{.workers = threads, .frozen_params = true});
-    feeder = std::make_unique<ObsFeeder>(cfg, enc, norm.fields());
+    feeder = std::make_unique<ObsFeeder>(cfg, enc, norm.inputs);
     rows.resize(static_cast<std::size_t>(b) * static_cast<std::size_t>(cfg.n_obs_steps));
     for (std::size_t i = 0; i < rows.size(); ++i) rows[i] = static_cast<std::int64_t>(i);
 
@@ -104,7 +104,7 @@ PolicyRunner::~PolicyRunner() = default;
 const models::PolicyConfig& PolicyRunner::config() const { return impl_->cfg; }
 int                         PolicyRunner::batch() const { return impl_->batch; }
 std::int64_t                PolicyRunner::train_step() const { return impl_->step; }
-bool                        PolicyRunner::needs_images() const { return impl_->cfg.uses_images(); }
+const std::vector<std::string>& PolicyRunner::inputs() const { return impl_->feeder->inference_fields(); }
 
 void PolicyRunner::set_sampler(const std::string& sampler, int steps) {
   auto c = impl_->cfg;
@@ -113,29 +113,31 @@ void PolicyRunner::set_sampler(const std::string& sampler, int steps) {
   impl_->cfg            = models::PolicyConfig::from_json(c.to_json(), "sampler override");
 }
 
-void PolicyRunner::act(const ObsHistory& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
+void PolicyRunner::act(std::span<const float> obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
+  FieldBatch f;
+  f.set("state", FieldView::of(obs, {impl_->cfg.obs_dim}));
+  act(f, actions, seed, call);
+}
+
+void PolicyRunner::act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
   Impl&             m  = *impl_;
   const auto&       c  = m.cfg;
   const std::size_t b  = static_cast<std::size_t>(m.batch);
   const std::size_t ad = static_cast<std::size_t>(c.action_dim);
   const std::size_t to = static_cast<std::size_t>(c.n_obs_steps), ta = static_cast<std::size_t>(c.n_action_steps);
   const std::size_t rows = b * to;
-  auto expect = [&](bool needed, std::size_t got, std::size_t per_row, const char* what) {
-    if (needed && got != rows * per_row)
-      fail("act: {} must be [{}, {}, {}], got {} values", what, b, to, per_row, got);
-  };
-  expect(m.feeder->needed_at_inference("state"), obs.state.size(), static_cast<std::size_t>(c.obs_dim), "state");
-  expect(m.feeder->needed_at_inference("agent_pos"), obs.agent_pos.size(), static_cast<std::size_t>(c.agent_dim), "agent_pos");
-  expect(m.feeder->needed_at_inference("image"), obs.images.size(),
-         static_cast<std::size_t>(obs.image_size) * static_cast<std::size_t>(obs.image_size) * 3, "images");
+  for (const auto& name : m.feeder->inference_fields()) {
+    if (!obs.has(name)) fail("act: the policy reads observation field '{}', which was not given", name);
+    if (obs.at(name).rows() != static_cast<std::int64_t>(rows))
+      fail("act: field '{}' must have [{}, {}] rows, got {}", name, b, to, obs.at(name).rows());
+  }
   LOOM_CHECK(actions.size() == b * ta * ad, "act: actions must be [{}, {}, {}]", b, ta, ad);
   // Encoder once per call (centre crops, inference masks), then the condition into the denoiser.
-  m.feeder->fill(*m.prog_enc, ObsRows{obs.state, obs.agent_pos, obs.images, obs.image_size}, m.rows,
-                 /*training=*/false, nullptr);
+  m.feeder->fill(*m.prog_enc, obs, m.rows, /*training=*/false, nullptr);
   m.prog_enc->run(m.par);
   if (m.split_film) {
-    const auto obs = m.prog_enc->value(m.obs_film);
-    m.call_film.assign(obs.begin(), obs.end());
+    const auto film = m.prog_enc->value(m.obs_film);
+    m.call_film.assign(film.begin(), film.end());
   } else {
     const auto cond = m.prog_enc->value(m.enc.cond);
     std::copy(cond.begin(), cond.end(), m.prog->input(m.den.cond).begin());

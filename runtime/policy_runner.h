@@ -8,20 +8,14 @@
 #include <memory>
 #include <span>
 
+#include <string>
+#include <vector>
+
 #include "models/policy/diffusion_policy.h"
-#include "runtime/train/trainer.h"
+#include "runtime/data/field_batch.h"
+#include "runtime/train/training_data.h"
 
 namespace loom::runtime {
-
-// The raw observation history of a batch, oldest step first ([B, To, ...] per field). A policy
-// reads what its regime needs: state policies the state; image and privileged policies the images
-// and agent position (a privileged policy's state is absent at inference and may be left empty).
-struct ObsHistory {
-  std::span<const float>        state;      // [B, To, obs_dim] px
-  std::span<const float>        agent_pos;  // [B, To, agent_dim] px
-  std::span<const std::uint8_t> images;     // [B, To, S, S, 3]
-  int                           image_size = 0;
-};
 
 class PolicyRunner {
  public:
@@ -38,18 +32,16 @@ class PolicyRunner {
   int                         batch() const;
   std::int64_t                train_step() const;  // optimizer steps of the checkpoint
 
-  // obs history -> actions [B, Ta, action_dim] raw (px): the predicted steps To-1 .. To-1+Ta-1
-  // of the horizon. The observation encoder runs once per call, the denoiser once per sampling
-  // step. Sampling noise comes from Rng(seed).split(call).
-  void act(const ObsHistory& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call);
-  // State policies: obs [B, To, obs_dim] raw (px).
-  void act(std::span<const float> obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
-    ObsHistory h;
-    h.state = obs;
-    act(h, actions, seed, call);
-  }
-  // Whether act() reads images (image and privileged regimes).
-  bool needs_images() const;
+  // The observation history of the inputs() -> actions [B, Ta, action_dim] in raw units: the
+  // predicted steps To-1 .. To-1+Ta-1 of the horizon. `obs` holds each input with B * To rows
+  // (sample-major, oldest step first) in raw units (images u8 [S, S, 3]); a privileged policy's
+  // state, absent at inference, is not read. The observation encoder runs once per call, the
+  // denoiser once per sampling step. Sampling noise comes from Rng(seed).split(call).
+  void act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call);
+  // State policies: obs [B, To, obs_dim] raw.
+  void act(std::span<const float> obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call);
+  // The policy inputs act() reads ("state"; "image" and "agent_pos" for image and privileged policies).
+  const std::vector<std::string>& inputs() const;
 
   // Overrides the sampler ("ddpm" | "ddim") and its step count (e.g. DDIM with 10 steps).
   void set_sampler(const std::string& sampler, int num_inference_steps);

@@ -1,5 +1,5 @@
-// `loom eval`: batched rollout evaluation of a trained policy with the reference protocol (50 test
-// seeds 100000.., 6 train seeds 0..5, 300 steps, score = max reward, success = coverage > 0.95).
+// `loom eval`: batched rollout evaluation of a trained policy with its task's protocol (PushT: 50
+// test seeds 100000.., 6 train seeds 0..5, 300 steps, score = max reward, success = coverage > 0.95).
 #include <spdlog/spdlog.h>
 
 #include <cstdio>
@@ -7,7 +7,8 @@
 
 #include "common/atomic_file.h"
 #include "common/error.h"
-#include "runtime/pusht_eval.h"
+#include "runtime/eval/rollout.h"
+#include "runtime/task/task.h"
 #include "runtime/threads.h"
 #include "tools/command.h"
 
@@ -30,10 +31,14 @@ struct EvalOptions {
 };
 
 void run_eval(const EvalOptions& o) {
-  runtime::PushTEvalConfig cfg;
-  for (int i = 0; i < o.n_test; ++i) cfg.test_seeds.push_back(o.test_start + static_cast<std::uint64_t>(i));
-  for (int i = 0; i < o.n_train; ++i) cfg.train_seeds.push_back(o.train_start + static_cast<std::uint64_t>(i));
-  cfg.max_steps   = o.max_steps;
+  const runtime::Task&  task     = runtime::task(o.task);
+  runtime::EvalProtocol protocol = task.protocol;
+  protocol.test_seed0     = o.test_start;
+  protocol.test_episodes  = o.n_test;
+  protocol.train_seed0    = o.train_start;
+  protocol.train_episodes = o.n_train;
+  protocol.max_steps      = o.max_steps;
+  runtime::EvalOptions cfg;
   cfg.sample_seed = o.seed;
   if (o.videos > 0) {
     if (o.out.empty()) fail("--videos needs --out (videos go to <out>/videos/)");
@@ -50,12 +55,16 @@ void run_eval(const EvalOptions& o) {
                        o.inference_steps > 0 ? o.inference_steps : policy.config().num_inference_steps);
   spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", o.checkpoint, policy.train_step(), n,
                policy.config().sampler, policy.config().num_inference_steps);
-  const auto r = runtime::evaluate_pusht(policy, cfg);
-  if (!o.quiet) {
-    std::printf("%-8s %-6s %7s %9s %8s %6s\n", "seed", "split", "score", "coverage", "success", "steps");
-    for (const auto& e : r.episodes)
-      std::printf("%-8llu %-6s %7.3f %9.3f %8s %6d\n", static_cast<unsigned long long>(e.seed), e.test ? "test" : "train",
-                  e.score, e.coverage, e.success ? "yes" : "no", e.steps);
+  const auto r = runtime::evaluate(task, protocol, policy, cfg);
+  if (!o.quiet) {  // per episode: seed, split, score, the protocol's tracked maxima, success, steps
+    std::printf("%-8s %-6s %7s", "seed", "split", "score");
+    for (const auto& [field, name] : protocol.episode_max) std::printf(" %9s", field.c_str());
+    std::printf(" %8s %6s\n", "success", "steps");
+    for (const auto& e : r.episodes) {
+      std::printf("%-8llu %-6s %7.3f", static_cast<unsigned long long>(e.seed), e.test ? "test" : "train", e.score);
+      for (const auto& [name, v] : e.maxima) std::printf(" %9.3f", v);
+      std::printf(" %8s %6d\n", e.failed ? "failed" : e.success ? "yes" : "no", e.steps);
+    }
   }
   std::printf("test  mean score %.3f  success %.1f%% (%d episodes)\n", r.test_mean_score, 100 * r.test_success_rate, o.n_test);
   std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.n_train);
@@ -69,7 +78,7 @@ void run_eval(const EvalOptions& o) {
     j["inference_steps"] = policy.config().num_inference_steps;
     if (o.videos > 0) {
       j["videos"] = nlohmann::json::array();
-      for (int v = 0; v < o.videos; ++v) j["videos"].push_back(fmt::format("videos/test_{}.mp4", cfg.test_seeds[static_cast<std::size_t>(v)]));
+      for (int v = 0; v < o.videos; ++v) j["videos"].push_back(fmt::format("videos/test_{}.mp4", protocol.test_seed0 + static_cast<std::uint64_t>(v)));
     }
     write_file_atomically(std::filesystem::path(o.out) / "eval.json", j.dump(2) + "\n");
   }

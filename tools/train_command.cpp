@@ -8,7 +8,9 @@
 #include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "envs/dataset/subsets.h"
+#include "runtime/task/task.h"
 #include "runtime/train/run_config.h"
+#include "runtime/train/trainer.h"
 #include "tools/command.h"
 
 namespace loom::tools {
@@ -38,7 +40,7 @@ struct TrainOptions {
 };
 
 void run_train(const TrainOptions& o) {
-  if (o.task != "pusht") fail("--task: only \"pusht\" can be trained so far, got \"{}\"", o.task);
+  const runtime::Task& task = runtime::task(o.task);
   auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone);
   if (policy.regime != o.regime) fail("--regime {} but the config's policy regime is {}", o.regime, policy.regime);
   train.seed = o.seed;
@@ -63,17 +65,19 @@ void run_train(const TrainOptions& o) {
   } else {
     demos = reader.demos();
   }
-  const auto data = runtime::load_training_data(o.dataset, demos, policy, o.normalize_on == "all");
+  const auto data = runtime::load_training_data(task, o.dataset, demos, policy, o.normalize_on == "all");
   spdlog::info("training {} policy ({} backbone) on {} demos ({} steps of data) from {}", policy.regime, policy.backbone, demos.size(), data.rows(),
                o.dataset);
 
-  const auto result = runtime::train_policy(policy, train, data, o.out, o.resume, [](const runtime::TrainProgress& p) {
+  runtime::TrainHooks hooks;
+  hooks.on_progress = [](const runtime::TrainProgress& p) {
     const double eta = p.steps_per_s > 0 ? static_cast<double>(p.total - p.step) / p.steps_per_s : 0.0;
     std::fprintf(stderr, "\rstep %lld/%lld  loss %.4f  lr %.2e  %.1f steps/s  ETA %02d:%02d   ",
                  static_cast<long long>(p.step), static_cast<long long>(p.total), p.loss, p.lr, p.steps_per_s,
                  static_cast<int>(eta) / 60, static_cast<int>(eta) % 60);
     if (p.step == p.total) std::fprintf(stderr, "\n");
-  });
+  };
+  const auto result = runtime::train_policy(task, policy, train, data, o.out, o.resume, hooks);
   spdlog::info("done: {} steps, last loss {:.4f}, checkpoint {}", result.steps, result.last_loss,
                result.checkpoint.string());
 }

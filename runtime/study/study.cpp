@@ -8,7 +8,8 @@
 #include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "envs/dataset/subsets.h"
-#include "runtime/pusht_eval.h"
+#include "runtime/eval/rollout.h"
+#include "runtime/task/task.h"
 #include "runtime/threads.h"
 #include "runtime/train/run_config.h"
 
@@ -21,7 +22,7 @@ fs::path study_run_dir(const fs::path& out, const std::string& regime, std::int6
 }
 
 std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
-  if (cfg.task != "pusht") fail("--task: only \"pusht\" studies are supported, got \"{}\"", cfg.task);
+  const Task& task = runtime::task(cfg.task);
   if (cfg.regimes.empty() || cfg.demos.empty() || cfg.seeds.empty())
     fail("a study needs at least one regime, one demonstration count and one seed");
   const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
@@ -53,15 +54,17 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
           status.push_back({dir, true});
           continue;
         }
-        if (data.episode_ends.empty()) data = load_training_data(cfg.dataset, names, policy);
+        if (data.episode_ends.empty()) data = load_training_data(task, cfg.dataset, names, policy);
         spdlog::info("[{}/{}] {}: {} demos ({} steps of data), seed {}, {} optimizer steps", idx, total, dir.string(),
                      n, data.rows(), seed, train.steps);
         train.seed = seed;
         const std::int64_t every = std::max<std::int64_t>(1, train.steps / 10);
-        train_policy(policy, train, data, dir, /*resume=*/true, [&](const TrainProgress& p) {
+        TrainHooks hooks;
+        hooks.on_progress = [&](const TrainProgress& p) {
           if (p.step % every == 0 || p.step == p.total)
             spdlog::info("  step {}/{}  loss {:.4f}  {:.1f} steps/s", p.step, p.total, p.loss, p.steps_per_s);
-        });
+        };
+        train_policy(task, policy, train, data, dir, /*resume=*/true, hooks);
         // The final evaluation of the EMA weights, with the study's evaluation settings.
         // The last periodic eval already evaluated this checkpoint with these settings: reuse it.
         const fs::path last = fs::path(eval_checkpoint_path(dir, train.steps)).replace_extension(".eval.json");
@@ -71,7 +74,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
           j = nlohmann::json::parse(in);
           j.erase("settings");
         } else {
-          j = evaluate_checkpoint_episodes(dir / "checkpoint.safetensors", cfg.eval, threads).to_json();
+          j = evaluate_checkpoint_episodes(task, dir / "checkpoint.safetensors", cfg.eval, threads).to_json();
         }
         j["regime"]     = regime;
         j["demos"]      = n;

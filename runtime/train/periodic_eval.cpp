@@ -6,8 +6,8 @@
 
 #include "common/atomic_file.h"
 #include "common/error.h"
+#include "runtime/eval/rollout.h"
 #include "runtime/policy_runner.h"
-#include "runtime/pusht_eval.h"
 
 namespace loom::runtime {
 
@@ -46,21 +46,24 @@ PeriodicEvalConfig PeriodicEvalConfig::from_json(const nlohmann::json& j, const 
   return c;
 }
 
-PushTEvalResult evaluate_checkpoint_episodes(const fs::path& checkpoint, const PeriodicEvalConfig& cfg, int threads) {
-  PushTEvalConfig ec;
-  for (int i = 0; i < cfg.test_episodes; ++i) ec.test_seeds.push_back(100000 + static_cast<std::uint64_t>(i));
-  for (int i = 0; i < cfg.train_episodes; ++i) ec.train_seeds.push_back(static_cast<std::uint64_t>(i));
-  ec.max_steps   = cfg.max_steps;
-  ec.sample_seed = cfg.sample_seed;
-  PolicyRunner policy(checkpoint, cfg.test_episodes + cfg.train_episodes, threads);
+EvalResult evaluate_checkpoint_episodes(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
+                                        int threads) {
+  EvalProtocol protocol   = task.protocol;
+  protocol.test_episodes  = cfg.test_episodes;
+  protocol.train_episodes = cfg.train_episodes;
+  protocol.max_steps      = cfg.max_steps;
+  PolicyRunner policy(checkpoint, protocol.episodes(), threads);
   if (!cfg.sampler.empty() || cfg.inference_steps > 0)
     policy.set_sampler(cfg.sampler.empty() ? policy.config().sampler : cfg.sampler,
                        cfg.inference_steps > 0 ? cfg.inference_steps : policy.config().num_inference_steps);
-  return evaluate_pusht(policy, ec);
+  EvalOptions options;
+  options.sample_seed = cfg.sample_seed;
+  return evaluate(task, protocol, policy, options);
 }
 
-nlohmann::json evaluate_checkpoint(const fs::path& checkpoint, const PeriodicEvalConfig& cfg, int threads) {
-  const auto r = evaluate_checkpoint_episodes(checkpoint, cfg, threads);
+nlohmann::json evaluate_checkpoint(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
+                                   int threads) {
+  const auto r = evaluate_checkpoint_episodes(task, checkpoint, cfg, threads);
   return {{"test_mean_score", r.test_mean_score},   {"test_success", r.test_success_rate},
           {"train_mean_score", r.train_mean_score}, {"train_success", r.train_success_rate},
           {"seconds", r.seconds}};
@@ -85,10 +88,10 @@ fs::path eval_checkpoint_path(const fs::path& run_dir, std::int64_t step) {
   return run_dir / "checkpoints" / ("step_" + std::to_string(step) + ".safetensors");
 }
 
-nlohmann::json run_eval_point(const fs::path& run_dir, std::int64_t step, const PeriodicEvalConfig& cfg, int threads,
-                              double& best_so_far) {
+nlohmann::json run_eval_point(const Task& task, const fs::path& run_dir, std::int64_t step, const PeriodicEvalConfig& cfg,
+                              int threads, double& best_so_far) {
   const fs::path ckpt = eval_checkpoint_path(run_dir, step);
-  const auto     full = evaluate_checkpoint_episodes(ckpt, cfg, threads);
+  const auto     full = evaluate_checkpoint_episodes(task, ckpt, cfg, threads);
   const nlohmann::json e = {{"test_mean_score", full.test_mean_score}, {"test_success", full.test_success_rate},
                             {"train_mean_score", full.train_mean_score}, {"train_success", full.train_success_rate},
                             {"seconds", full.seconds}};

@@ -1,8 +1,8 @@
 // Periodic evaluation during training, as DP's workspaces do (pusht.md 1.8: rollouts every 50
 // epochs with the EMA model, top-k checkpoints kept by test_mean_score). At every eval point the
 // trainer writes the checkpoint to checkpoints/step_<N>.safetensors (kept, so score-vs-steps can be
-// re-evaluated later with other settings), evaluates its EMA weights with the PushT protocol
-// (runtime/pusht_eval.h), appends {"step": N, "eval": {...}} to metrics.jsonl, and keeps a copy of
+// re-evaluated later with other settings), evaluates its EMA weights with the task's protocol
+// (runtime/eval/rollout.h), appends {"step": N, "eval": {...}} to metrics.jsonl, and keeps a copy of
 // the best one so far as best.safetensors (+ best.json). DP keeps the top 5; loom keeps every eval
 // point's checkpoint, so the top k is a sort of metrics.jsonl away.
 //
@@ -34,14 +34,16 @@ struct PeriodicEvalConfig {
   static PeriodicEvalConfig from_json(const nlohmann::json& j, const std::string& what);
 };
 
-struct PushTEvalResult;
+struct EvalResult;
+struct Task;
 
-// Evaluates a training checkpoint's EMA weights on the PushT protocol with these settings.
-PushTEvalResult evaluate_checkpoint_episodes(const std::filesystem::path& checkpoint, const PeriodicEvalConfig& cfg,
-                                             int threads);
+// Evaluates a training checkpoint's EMA weights on the task's protocol with these settings (episode
+// counts and steps from cfg, seeds from the protocol's first test and train seeds).
+EvalResult evaluate_checkpoint_episodes(const Task& task, const std::filesystem::path& checkpoint,
+                                        const PeriodicEvalConfig& cfg, int threads);
 // The same, summarized: {"test_mean_score", "test_success", "train_mean_score", "train_success", "seconds"}.
-nlohmann::json evaluate_checkpoint(const std::filesystem::path& checkpoint, const PeriodicEvalConfig& cfg,
-                                   int threads);
+nlohmann::json evaluate_checkpoint(const Task& task, const std::filesystem::path& checkpoint,
+                                   const PeriodicEvalConfig& cfg, int threads);
 
 // The best test_mean_score among the eval lines of a metrics.jsonl (-1 when there are none).
 double best_eval_score(const std::filesystem::path& metrics);
@@ -50,8 +52,8 @@ double best_eval_score(const std::filesystem::path& metrics);
 // the per-episode results beside it (step_<step>.eval.json, with the settings) and, if
 // its test_mean_score beats best_so_far, copies it to best.safetensors and writes best.json.
 // Returns the metrics line {"step": step, "eval": {...}} and updates best_so_far.
-nlohmann::json run_eval_point(const std::filesystem::path& run_dir, std::int64_t step, const PeriodicEvalConfig& cfg,
-                              int threads, double& best_so_far);
+nlohmann::json run_eval_point(const Task& task, const std::filesystem::path& run_dir, std::int64_t step,
+                              const PeriodicEvalConfig& cfg, int threads, double& best_so_far);
 
 // run_dir/checkpoints/step_<step>.safetensors
 std::filesystem::path eval_checkpoint_path(const std::filesystem::path& run_dir, std::int64_t step);

@@ -3,7 +3,6 @@
 #include <fstream>
 
 #include "common/error.h"
-#include "envs/dataset/hdf5_dataset.h"
 
 namespace loom::runtime {
 
@@ -48,17 +47,6 @@ std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::str
     fail("--backbone {} but the config {} has backbone \"{}\" (edit its policy.backbone, or drop --backbone)", backbone,
          config, policy.backbone);
   return {policy, TrainConfig::from_json(j.value("train", nlohmann::json::object()), config + ": train")};
-}
-
-TrainingData load_training_data(const std::filesystem::path& dataset, const std::vector<std::string>& demos,
-                                const models::PolicyConfig& policy, bool normalize_on_all) {
-  const auto               reader = envs::DatasetReader::open(dataset);
-  std::vector<std::string> keys   = {"actions", "obs/keypoint", "obs/state"};
-  if (policy.uses_images()) keys.push_back("obs/img");
-  TrainingData data = pusht_training_data(reader.read(demos, keys), policy.uses_images());
-  if (normalize_on_all)
-    data.normalizers = fit_normalizers(pusht_training_data(reader.read(reader.demos(), {"actions", "obs/keypoint", "obs/state"}), false));
-  return data;
 }
 
 }  // namespace loom::runtime

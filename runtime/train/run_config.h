@@ -1,7 +1,6 @@
 // What `loom train` and `loom study` share before training starts: resolving --config (a preset
-// or a JSON file) into policy + train configs for a regime, and reading a demo selection of a loom
-// HDF5 dataset as training data for that regime. The regime is a string passed through; adding
-// one means a preset (models/policy) and a data reader here.
+// or a JSON file) into policy + train configs for a regime (the training data comes from the
+// task's adapter: runtime/train/training_data.h).
 #pragma once
 
 #include <filesystem>
@@ -20,11 +19,5 @@ namespace loom::runtime {
 // carries its own backbone; a different non-empty `backbone` is an error naming both.
 std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime,
                                                                   const std::string& backbone = "");
-
-// The named demos of a dataset as the policy's training data (images when its regime reads them).
-// With normalize_on_all, the normalizers are fitted on every demo of the dataset, as DP fits them
-// on its whole replay buffer (pusht.md 2.4); otherwise on the selected demos only.
-TrainingData load_training_data(const std::filesystem::path& dataset, const std::vector<std::string>& demos,
-                                const models::PolicyConfig& policy, bool normalize_on_all = true);
 
 }  // namespace loom::runtime

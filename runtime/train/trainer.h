@@ -1,6 +1,7 @@
-// Training a diffusion policy on demonstrations: DP's training loop (train_diffusion_unet_*
-// workspaces) on loom's engine. Per step: a batch of windows (runtime/windows.h) drawn from a
-// seeded shuffle, observations and actions normalized with limits fitted on the training data,
+// Training a diffusion policy on demonstrations of any task: DP's training loop
+// (train_diffusion_unet_* workspaces) on loom's engine. Per step: a batch of windows
+// (runtime/windows.h) drawn by the batch sampler, observations and actions normalized with limits
+// fitted on the training data,
 // timesteps and noise from seeded streams, forward + MSE + backward, AdamW with cosine LR and
 // warm-up, then the EMA update. Everything random is drawn from Rng(seed) streams named by purpose
 // and step, so a run is bit-identical at any thread count and after a resume.
@@ -10,17 +11,16 @@
 #include <filesystem>
 #include <functional>
 #include <optional>
+#include <span>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <utility>
 #include <vector>
 
-#include "envs/dataset/episode.h"
 #include "graph/optim.h"
-#include "models/normalizer.h"
 #include "models/policy/diffusion_policy.h"
-#include "runtime/obs_feed.h"
 #include "runtime/train/periodic_eval.h"
+#include "runtime/train/training_data.h"
 
 namespace loom::runtime {
 
@@ -44,42 +44,6 @@ struct TrainConfig {
   static TrainConfig from_json(const nlohmann::json& j, const std::string& what);
 };
 
-// Normalizers of the policy's vector fields (limits, DP's default), saved in the checkpoint
-// config: "obs" is the low-dim state (keypoints + agent), "agent_pos" the image policies' agent
-// position (absent for state policies). Images use DP's fixed range map (runtime/obs_feed.h).
-struct PolicyNormalizers {
-  models::FieldNormalizer obs, action;
-  std::optional<models::FieldNormalizer> agent_pos;
-  nlohmann::json          to_json() const;
-  static PolicyNormalizers from_json(const nlohmann::json& j, const std::string& what);
-  FieldNormalizers        fields() const;  // by observation field name: "state", "agent_pos"
-};
-
-// The arrays training reads, flattened across episodes (DP's replay buffer).
-struct TrainingData {
-  std::vector<float>        obs;        // [rows, obs_dim] low-dim observation (px)
-  std::vector<float>        agent_pos;  // [rows, 2] agent position (px)
-  std::vector<std::uint8_t> images;     // [rows, S, S, 3] RGB, when loaded
-  int                       image_size = 0;
-  std::vector<float>        actions;    // [rows, action_dim] (px)
-  std::vector<std::int64_t> episode_ends;
-  int                       obs_dim = 0, action_dim = 0;
-  // Normalizers fitted elsewhere (DP fits them on the whole replay buffer, not only the training
-  // episodes); when unset, training fits them on this data.
-  std::optional<PolicyNormalizers> normalizers;
-  std::int64_t              rows() const { return static_cast<std::int64_t>(episode_ends.empty() ? 0 : episode_ends.back()); }
-  ObsRows                   obs_rows() const { return {obs, agent_pos, images, image_size}; }
-};
-
-// PushT observations as DP's datasets: the low-dim state (keypoints 9 x 2 then agent x, y from
-// obs/state), the agent position, and with `images` the 96x96 RGB frames (obs/img). Errors name
-// the missing key.
-TrainingData pusht_training_data(const envs::Dataset& ds, bool images);
-inline TrainingData pusht_state_training_data(const envs::Dataset& ds) { return pusht_training_data(ds, false); }
-
-// Limits normalizers fitted on `data` (the fields every regime may read).
-PolicyNormalizers fit_normalizers(const TrainingData& data);
-
 struct TrainProgress {
   std::int64_t step;          // optimizer steps done
   std::int64_t total;
@@ -102,12 +66,24 @@ struct TrainResult {
 std::vector<std::pair<std::string, double>> weight_decay_groups(graph::Graph& g, const models::PolicyConfig& policy,
                                                                 const TrainConfig& train);
 
-// Trains into run_dir (checkpoint.safetensors, metrics.jsonl, config.json; with eval.every > 0
-// also checkpoints/step_<N>.safetensors, best.safetensors, best.json: runtime/train/periodic_eval.h).
+// Trains into run_dir (checkpoint.safetensors, metrics.jsonl, config.json: runtime/train/run_dir.h;
+// with eval.every > 0 also checkpoints/step_<N>.safetensors, best.safetensors, best.json, evaluated
+// on `task`'s protocol: runtime/train/periodic_eval.h).
 // When resume is set and run_dir holds a checkpoint, training continues from it (same config
 // required) and metrics.jsonl gets a {"step": N, "resumed_from": N} line.
-TrainResult train_policy(const models::PolicyConfig& policy, const TrainConfig& train, const TrainingData& data,
-                         const std::filesystem::path& run_dir, bool resume,
-                         const std::function<void(const TrainProgress&)>& on_progress = {});
+// on_gradients, when set, runs between the backward pass and the optimizer step of every step on
+// the gradients (in place): the one place for clipping or a cross-process all-reduce.
+struct TrainHooks {
+  std::function<void(const TrainProgress&)>                 on_progress;
+  std::function<void(std::span<const std::span<float>>)>    on_gradients;
+};
+inline TrainHooks progress_hooks(std::function<void(const TrainProgress&)> f) {
+  TrainHooks h;
+  h.on_progress = std::move(f);
+  return h;
+}
+TrainResult train_policy(const Task& task, const models::PolicyConfig& policy, const TrainConfig& train,
+                         const TrainingData& data, const std::filesystem::path& run_dir, bool resume,
+                         const TrainHooks& hooks = {});
 
 }  // namespace loom::runtime

@@ -11,8 +11,9 @@
 #include "envs/pusht/pusht_reward.h"
 #include "envs/pusht/pusht_geometry.h"
 #include "graph/safetensors.h"
-#include "runtime/pusht_eval.h"
+#include "runtime/eval/rollout.h"
 #include "runtime/train/trainer.h"
+#include "tests/runtime/two_demos.h"
 #include "tests/test_util.h"
 
 namespace loom::runtime {
@@ -38,21 +39,10 @@ const Demos& demos() {
   return d;
 }
 
-// The first n demos as training data (same layout as pusht_state_training_data).
+// The first n demos as training data (the PushT task's fields).
 TrainingData first_demos(int n) {
   const Demos& d = demos();
-  TrainingData t;
-  t.obs_dim = 20;
-  t.action_dim = 2;
-  t.episode_ends.assign(d.ends.begin(), d.ends.begin() + n);
-  const auto rows = static_cast<std::size_t>(t.episode_ends.back());
-  for (std::size_t r = 0; r < rows; ++r) {
-    for (int k = 0; k < 18; ++k) t.obs.push_back(d.keypoint[r * 18 + static_cast<std::size_t>(k)]);
-    t.obs.push_back(d.state[r * 5]);
-    t.obs.push_back(d.state[r * 5 + 1]);
-  }
-  t.actions.assign(d.action.begin(), d.action.begin() + static_cast<std::ptrdiff_t>(rows * 2));
-  return t;
+  return pusht_data(d.state, d.keypoint, d.action, d.ends, n);
 }
 
 models::PolicyConfig tiny_policy() {
@@ -81,16 +71,16 @@ using test::slurp;
 TEST(PolicyTraining, ResumeAfterAKillIsBitIdentical) {
   const auto dir  = test::scratch_dir();
   const auto data = first_demos(10);
-  train_policy(tiny_policy(), tiny_train(), data, dir / "straight", false);
+  train_policy(pusht(), tiny_policy(), tiny_train(), data, dir / "straight", false);
 
   // Killed after the step-3 checkpoint, in the middle of step 5 (the callback throws).
   struct Killed {};
-  EXPECT_THROW(train_policy(tiny_policy(), tiny_train(), data, dir / "resumed", false,
-                            [](const TrainProgress& p) {
+  EXPECT_THROW(train_policy(pusht(), tiny_policy(), tiny_train(), data, dir / "resumed", false,
+                            progress_hooks([](const TrainProgress& p) {
                               if (p.step == 4) throw Killed{};
-                            }),
+                            })),
                Killed);
-  train_policy(tiny_policy(), tiny_train(), data, dir / "resumed", true);
+  train_policy(pusht(), tiny_policy(), tiny_train(), data, dir / "resumed", true);
   EXPECT_EQ(slurp(dir / "straight/checkpoint.safetensors"), slurp(dir / "resumed/checkpoint.safetensors"));
   EXPECT_EQ(slurp(dir / "straight/metrics.jsonl").size() > 0, true);
   // Every step's loss is the same in both runs (the resumed run rewrote lines 4..6).
@@ -112,32 +102,32 @@ TEST(PolicyTraining, SameCheckpointAt1And2Threads) {
   const auto data = first_demos(10);
   auto       one  = tiny_train();
   one.threads     = 1;
-  train_policy(tiny_policy(), one, data, dir / "t1", false);
-  train_policy(tiny_policy(), tiny_train(), data, dir / "t2", false);
+  train_policy(pusht(), tiny_policy(), one, data, dir / "t1", false);
+  train_policy(pusht(), tiny_policy(), tiny_train(), data, dir / "t2", false);
   EXPECT_EQ(slurp(dir / "t1/checkpoint.safetensors"), slurp(dir / "t2/checkpoint.safetensors"));
 }
 
 TEST(PolicyTraining, ResumeWithADifferentConfigIsRefused) {
   const auto dir  = test::scratch_dir();
   const auto data = first_demos(10);
-  train_policy(tiny_policy(), tiny_train(), data, dir, false);
+  train_policy(pusht(), tiny_policy(), tiny_train(), data, dir, false);
   auto other = tiny_train();
   other.lr   = 3e-4;
-  EXPECT_THROW(train_policy(tiny_policy(), other, data, dir, true), Error);
+  EXPECT_THROW(train_policy(pusht(), tiny_policy(), other, data, dir, true), Error);
 }
 
 TEST(PolicyEval, TrainedCheckpointRunsDeterministically) {
   const auto dir = test::scratch_dir();
-  train_policy(tiny_policy(), tiny_train(), first_demos(10), dir, false);
-  PushTEvalConfig cfg;
-  cfg.test_seeds  = {100000, 100001};
-  cfg.train_seeds = {0};
-  cfg.max_steps   = 20;
+  train_policy(pusht(), tiny_policy(), tiny_train(), first_demos(10), dir, false);
+  EvalProtocol cfg   = pusht().protocol;
+  cfg.test_episodes  = 2;
+  cfg.train_episodes = 1;
+  cfg.max_steps      = 20;
   nlohmann::json first;
   for (int threads : {1, 2}) {
     PolicyRunner policy(dir / "checkpoint.safetensors", 3, threads);
     EXPECT_EQ(policy.train_step(), 6);
-    const auto r = evaluate_pusht(policy, cfg);
+    const auto r = evaluate(pusht(), cfg, policy);
     ASSERT_EQ(r.episodes.size(), 3u);
     for (const auto& e : r.episodes) {
       EXPECT_EQ(e.steps, 20);  // an untrained policy does not finish early
@@ -155,10 +145,11 @@ TEST(PolicyEval, TrainedCheckpointRunsDeterministically) {
 // rounding: DDPM and DDIM, the same observations and seeds, over several calls.
 TEST(PolicyEval, FilmSplitSamplesTheWholeDenoisersActions) {
   const auto dir = test::scratch_dir();
-  train_policy(tiny_policy(), tiny_train(), first_demos(10), dir, false);
+  train_policy(pusht(), tiny_policy(), tiny_train(), first_demos(10), dir, false);
   PolicyRunner split(dir / "checkpoint.safetensors", 3, 2), whole(dir / "checkpoint.safetensors", 3, 2, true, false);
   const TrainingData demo = first_demos(1);  // observations of its first 6 steps, 2 per env
-  std::vector<float> obs(demo.obs.begin(), demo.obs.begin() + 3 * 2 * 20);
+  const auto         state = demo.fields.f32("state");
+  std::vector<float> obs(state.begin(), state.begin() + 3 * 2 * 20);
   for (const char* sampler : {"ddpm", "ddim"}) {
     split.set_sampler(sampler, sampler == std::string("ddpm") ? 100 : 10);
     whole.set_sampler(sampler, sampler == std::string("ddpm") ? 100 : 10);
@@ -177,8 +168,9 @@ TEST(PolicyEval, FilmSplitSamplesTheWholeDenoisersActions) {
 // recorded states (computed here from the recorded block poses with the reward function).
 TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
   const Demos&    d = demos();
-  PushTEvalConfig cfg;
-  cfg.train_seeds = {0, 1, 2, 3, 4, 5};
+  EvalProtocol    cfg = pusht().protocol;
+  cfg.test_episodes  = 0;
+  cfg.train_episodes = 6;
   const std::int64_t shortest = [&] {
     std::int64_t m = d.ends[0];
     for (int e = 1; e < 6; ++e) m = std::min(m, d.ends[static_cast<std::size_t>(e)] - d.ends[static_cast<std::size_t>(e - 1)]);
@@ -187,8 +179,8 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
   cfg.max_steps = static_cast<int>(shortest) - 1;  // every executed step has a recorded next state
   auto start = [&](int e) { return e == 0 ? std::int64_t{0} : d.ends[static_cast<std::size_t>(e - 1)]; };
   double worst_agent = 0;
-  const ActionSource replay{2, 8, [&](const ObsHistory& h, std::span<float> actions, std::uint64_t call) {
-    const auto obs = h.state;
+  const ActionSource replay{2, 8, {"state"}, [&](const FieldBatch& h, std::span<float> actions, std::uint64_t call) {
+    const auto obs = h.f32("state");
     for (int e = 0; e < 6; ++e) {
       const auto s0 = static_cast<std::size_t>(start(e));
       for (int k = 0; k < 2; ++k) {  // history = recorded steps 8c - 1 and 8c (the first repeated)
@@ -204,7 +196,7 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
         }
     }
   }};
-  const auto r = evaluate_pusht(replay, cfg);
+  const auto r = evaluate(pusht(), cfg, replay);
   EXPECT_LT(worst_agent, 1e-3);
   for (int e = 0; e < 6; ++e) {
     double want = 0;
@@ -216,7 +208,9 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
     const auto& ep = r.episodes[static_cast<std::size_t>(e)];
     EXPECT_FALSE(ep.test);
     EXPECT_NEAR(ep.score, want, 1e-4) << "episode " << e;
-    EXPECT_EQ(ep.success, want >= 1.0 && ep.coverage > envs::pusht::kSuccessCover);
+    ASSERT_EQ(ep.maxima.size(), 1u);
+    EXPECT_EQ(ep.maxima[0].first, "max_coverage");
+    EXPECT_EQ(ep.success, want >= 1.0 && ep.maxima[0].second > envs::pusht::kSuccessCover);
   }
   EXPECT_NEAR(r.train_mean_score,
               (r.episodes[0].score + r.episodes[1].score + r.episodes[2].score + r.episodes[3].score +
@@ -263,10 +257,10 @@ TEST(PeriodicEval, KeepsEveryEvalCheckpointAndTheBestWithoutPerturbingTraining) 
   const auto dir  = test::scratch_dir();
   const auto data = first_demos(10);
   const auto tc   = tiny_train_with_eval();
-  train_policy(tiny_policy(), tc, data, dir / "with", false);
+  train_policy(pusht(), tiny_policy(), tc, data, dir / "with", false);
   auto plain             = tiny_train();
   plain.checkpoint_every = 2;
-  train_policy(tiny_policy(), plain, data, dir / "without", false);
+  train_policy(pusht(), tiny_policy(), plain, data, dir / "without", false);
   EXPECT_EQ(tensors(dir / "with/checkpoint.safetensors"), tensors(dir / "without/checkpoint.safetensors"));
 
   const auto evals = eval_lines(dir / "with");
@@ -280,7 +274,7 @@ TEST(PeriodicEval, KeepsEveryEvalCheckpointAndTheBestWithoutPerturbingTraining) 
     const auto step = e["step"].get<std::int64_t>();
     const auto ckpt = eval_checkpoint_path(dir / "with", step);
     ASSERT_TRUE(fs::exists(ckpt));
-    auto again = evaluate_checkpoint(ckpt, tc.eval, 1);
+    auto again = evaluate_checkpoint(pusht(), ckpt, tc.eval, 1);
     again.erase("seconds");
     EXPECT_EQ(again, e["eval"]) << "step " << step;
     const double s = e["eval"]["test_mean_score"].get<double>();
@@ -302,16 +296,16 @@ TEST(PeriodicEval, ResumeAcrossALostEvalIsBitIdentical) {
   const auto dir  = test::scratch_dir();
   const auto data = first_demos(10);
   const auto tc   = tiny_train_with_eval();
-  train_policy(tiny_policy(), tc, data, dir / "straight", false);
+  train_policy(pusht(), tiny_policy(), tc, data, dir / "straight", false);
   // Killed during step 4 (checkpoint 2 on disk, eval 3 done): the resume restarts at 2 and redoes eval 3.
   struct Killed {};
-  EXPECT_THROW(train_policy(tiny_policy(), tc, data, dir / "resumed", false,
-                            [](const TrainProgress& p) {
+  EXPECT_THROW(train_policy(pusht(), tiny_policy(), tc, data, dir / "resumed", false,
+                            progress_hooks([](const TrainProgress& p) {
                               if (p.step == 4) throw Killed{};
-                            }),
+                            })),
                Killed);
   ASSERT_EQ(eval_lines(dir / "resumed").size(), 1u);
-  train_policy(tiny_policy(), tc, data, dir / "resumed", true);
+  train_policy(pusht(), tiny_policy(), tc, data, dir / "resumed", true);
   EXPECT_EQ(slurp(dir / "straight/checkpoint.safetensors"), slurp(dir / "resumed/checkpoint.safetensors"));
   EXPECT_EQ(eval_lines(dir / "straight"), eval_lines(dir / "resumed"));
   EXPECT_EQ(slurp(dir / "straight/best.safetensors"), slurp(dir / "resumed/best.safetensors"));

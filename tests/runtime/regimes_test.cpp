@@ -138,7 +138,7 @@ TEST(ObsFeed, ModalityDropoutRateAndInferenceMasks) {
     FieldNormalizers norm{{"state", models::FieldNormalizer::fit_limits(state, 20)},
                           {"agent_pos", models::FieldNormalizer::fit_limits(agent, 2)}};
     const ObsFeeder feeder(c, probe.enc, norm);
-    const ObsRows   src{state, agent, images, 96};
+    const FieldBatch src = obs_batch(state, agent, images);
     EXPECT_FALSE(feeder.needed_at_inference("state"));
     EXPECT_TRUE(feeder.needed_at_inference("image"));
     EXPECT_TRUE(feeder.needed_at_inference("agent_pos"));
@@ -162,7 +162,7 @@ TEST(ObsFeed, ModalityDropoutRateAndInferenceMasks) {
     EXPECT_NE(mask_of(1), m0);  // next step: a fresh mask
 
     // Inference: the state is never read (zeros), masks zero the absent modality, crops are centred.
-    feeder.fill(*probe.prog, ObsRows{{}, agent, images, 96}, idx, false, nullptr);
+    feeder.fill(*probe.prog, obs_batch({}, agent, images), idx, false, nullptr);
     for (float v : probe.prog->input(probe.enc.inputs.at("keep.state"))) ASSERT_EQ(v, 0.0f);
     for (float v : probe.prog->input(probe.enc.inputs.at("obs.state"))) ASSERT_EQ(v, 0.0f);
     for (float v : probe.prog->input(probe.enc.inputs.at("obs.image"))) ASSERT_FLOAT_EQ(v, 128 / 255.0f * 2 - 1);
@@ -191,15 +191,15 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
   for (const char* regime : {"image", "privileged"}) {
     const auto policy = tiny(regime);
     const auto root   = base / regime;
-    train_policy(policy, tiny_train(1), data, root / "t1", false);
-    train_policy(policy, tiny_train(2), data, root / "t2", false);
+    train_policy(pusht(), policy, tiny_train(1), data, root / "t1", false);
+    train_policy(pusht(), policy, tiny_train(2), data, root / "t2", false);
     const auto want = slurp(root / "t1/checkpoint.safetensors");
     EXPECT_EQ(slurp(root / "t2/checkpoint.safetensors"), want) << regime << ": 1 vs 2 threads";
     // Interrupted after step 3 (checkpoint at 2), then resumed.
-    EXPECT_THROW(train_policy(policy, tiny_train(2), data, root / "cut", false,
-                              [](const TrainProgress& p) { if (p.step == 3) throw std::runtime_error("killed"); }),
+    EXPECT_THROW(train_policy(pusht(), policy, tiny_train(2), data, root / "cut", false,
+                              progress_hooks([](const TrainProgress& p) { if (p.step == 3) throw std::runtime_error("killed"); })),
                  std::runtime_error);
-    train_policy(policy, tiny_train(2), data, root / "cut", true);
+    train_policy(pusht(), policy, tiny_train(2), data, root / "cut", true);
     EXPECT_EQ(slurp(root / "cut/checkpoint.safetensors"), want) << regime << ": resumed";
   }
 }
@@ -207,28 +207,30 @@ TEST(Regimes, TrainingIsDeterministicAndResumesBitIdentically) {
 TEST(Regimes, PrivilegedPolicyActsFromImagesAlone) {
   const TrainingData data = two_demos(true);
   const auto         root = test::scratch_dir();
-  train_policy(tiny("privileged"), tiny_train(2), data, root / "p", false);
+  train_policy(pusht(), tiny("privileged"), tiny_train(2), data, root / "p", false);
   PolicyRunner runner(root / "p/checkpoint.safetensors", 2, 2);
-  EXPECT_TRUE(runner.needs_images());
+  EXPECT_EQ(runner.inputs(), (std::vector<std::string>{"image", "agent_pos"}));
   // Two envs' histories: rows 10, 11 and 50, 51 of the demonstrations.
   std::vector<float>        state, agent;
   std::vector<std::uint8_t> images;
   for (std::size_t r : {10u, 11u, 50u, 51u}) {
-    state.insert(state.end(), data.obs.begin() + static_cast<std::ptrdiff_t>(r * 20), data.obs.begin() + static_cast<std::ptrdiff_t>(r * 20 + 20));
-    agent.insert(agent.end(), data.agent_pos.begin() + static_cast<std::ptrdiff_t>(r * 2), data.agent_pos.begin() + static_cast<std::ptrdiff_t>(r * 2 + 2));
-    images.insert(images.end(), data.images.begin() + static_cast<std::ptrdiff_t>(r * 27648),
-                  data.images.begin() + static_cast<std::ptrdiff_t>((r + 1) * 27648));
+    const auto obs = data.fields.f32("state"), ag = data.fields.f32("agent_pos");
+    const auto img = data.fields.u8("image");
+    state.insert(state.end(), obs.begin() + static_cast<std::ptrdiff_t>(r * 20), obs.begin() + static_cast<std::ptrdiff_t>(r * 20 + 20));
+    agent.insert(agent.end(), ag.begin() + static_cast<std::ptrdiff_t>(r * 2), ag.begin() + static_cast<std::ptrdiff_t>(r * 2 + 2));
+    images.insert(images.end(), img.begin() + static_cast<std::ptrdiff_t>(r * 27648),
+                  img.begin() + static_cast<std::ptrdiff_t>((r + 1) * 27648));
   }
   std::vector<float> a(2 * 8 * 2), b(a.size()), c(a.size());
-  runner.act(ObsHistory{{}, agent, images, 96}, a, 7, 0);
-  runner.act(ObsHistory{state, agent, images, 96}, b, 7, 0);
+  runner.act(obs_batch({}, agent, images), a, 7, 0);
+  runner.act(obs_batch(state, agent, images), b, 7, 0);
   EXPECT_EQ(a, b);  // the state is absent at inference: providing it changes nothing
   for (float v : a) EXPECT_TRUE(std::isfinite(v));
   for (int y = 40; y < 50; ++y)  // but the images matter (a block inside the centre crop)
     for (int x = 40; x < 50; ++x) images[(static_cast<std::size_t>(y) * 96 + x) * 3] ^= 0xff;
-  runner.act(ObsHistory{{}, agent, images, 96}, c, 7, 0);
+  runner.act(obs_batch({}, agent, images), c, 7, 0);
   EXPECT_NE(a, c);
-  EXPECT_THROW(runner.act(ObsHistory{{}, agent, {}, 0}, a, 7, 0), Error);  // images missing: clear error
+  EXPECT_THROW(runner.act(obs_batch({}, agent, {}), a, 7, 0), Error);  // images missing: clear error
 }
 
 }  // namespace

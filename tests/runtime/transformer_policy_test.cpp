@@ -293,26 +293,26 @@ TEST(TransformerPolicy, StateTrainingLearnsAndIsDeterministic) {
   // The loss falls: the first 10 steps against the last 10 of 60.
   auto longer      = tiny_train(2, 60);
   longer.log_every = 10;
-  train_policy(c, longer, data, root / "learn", false);
+  train_policy(pusht(), c, longer, data, root / "learn", false);
   const auto l = losses(root / "learn/metrics.jsonl");
   ASSERT_EQ(l.size(), 6u);
   EXPECT_LT(l.back(), 0.7 * l.front()) << l.front() << " -> " << l.back();
 
-  train_policy(c, tiny_train(1), data, root / "t1", false);
-  train_policy(c, tiny_train(2), data, root / "t2", false);
+  train_policy(pusht(), c, tiny_train(1), data, root / "t1", false);
+  train_policy(pusht(), c, tiny_train(2), data, root / "t2", false);
   const auto want = test::slurp(root / "t1/checkpoint.safetensors");
   ASSERT_FALSE(want.empty());
   EXPECT_EQ(test::slurp(root / "t2/checkpoint.safetensors"), want) << "1 vs 2 threads";
   // Interrupted after step 3 (checkpoint at 2), then resumed.
-  EXPECT_THROW(train_policy(c, tiny_train(2), data, root / "cut", false,
-                            [](const TrainProgress& p) { if (p.step == 3) throw std::runtime_error("killed"); }),
+  EXPECT_THROW(train_policy(pusht(), c, tiny_train(2), data, root / "cut", false,
+                            progress_hooks([](const TrainProgress& p) { if (p.step == 3) throw std::runtime_error("killed"); })),
                std::runtime_error);
-  train_policy(c, tiny_train(2), data, root / "cut", true);
+  train_policy(pusht(), c, tiny_train(2), data, root / "cut", true);
   EXPECT_EQ(test::slurp(root / "cut/checkpoint.safetensors"), want) << "resumed";
   // Dropout matters: without it the same run ends elsewhere (the seed input is really fed).
   auto no_drop                    = c;
   no_drop.transformer.p_drop_attn = 0.0f;
-  train_policy(no_drop, tiny_train(2), data, root / "nodrop", false);
+  train_policy(pusht(), no_drop, tiny_train(2), data, root / "nodrop", false);
   const auto head = [](const fs::path& p) {
     const auto f = graph::read_safetensors(p);
     const auto d = f.find("model.head.weight")->data;
@@ -337,11 +337,12 @@ TEST(TransformerPolicy, StateTrainingLearnsAndIsDeterministic) {
   // The runner samples with DDIM (the config's) and DDPM: finite, seeded, and the samplers differ.
   PolicyRunner runner(root / "t1/checkpoint.safetensors", 2, 2);
   EXPECT_EQ(runner.config().backbone, "transformer");
-  EXPECT_FALSE(runner.needs_images());
+  EXPECT_EQ(runner.inputs(), std::vector<std::string>{"state"});
+  const auto         state = data.fields.f32("state");
   std::vector<float> obs;
   for (std::size_t r : {10u, 11u, 50u, 51u})
-    obs.insert(obs.end(), data.obs.begin() + static_cast<std::ptrdiff_t>(r * 20),
-               data.obs.begin() + static_cast<std::ptrdiff_t>(r * 20 + 20));
+    obs.insert(obs.end(), state.begin() + static_cast<std::ptrdiff_t>(r * 20),
+               state.begin() + static_cast<std::ptrdiff_t>(r * 20 + 20));
   std::vector<float> ddim(2 * 8 * 2), ddim2(ddim.size()), ddpm(ddim.size());
   runner.act(obs, ddim, 7, 0);
   runner.act(obs, ddim2, 7, 0);
@@ -352,7 +353,8 @@ TEST(TransformerPolicy, StateTrainingLearnsAndIsDeterministic) {
   for (float v : ddim) EXPECT_TRUE(std::isfinite(v));
   for (float v : ddpm) EXPECT_TRUE(std::isfinite(v));
   // Actions are unnormalized from the clipped [-1, 1] sample: inside the demonstrations' range.
-  const auto [lo, hi] = std::minmax_element(data.actions.begin(), data.actions.end());
+  const auto actions  = data.fields.f32("action");
+  const auto [lo, hi] = std::minmax_element(actions.begin(), actions.end());
   for (float v : ddpm) {
     EXPECT_GE(v, *lo - 1e-3f);
     EXPECT_LE(v, *hi + 1e-3f);
@@ -364,19 +366,20 @@ TEST(TransformerPolicy, ImageRegimeTrainsAndActs) {
   const auto         root = test::scratch_dir();
   auto               tc   = tiny_train(2, 1);
   tc.batch_size           = 2;
-  train_policy(tiny("image"), tc, data, root / "img", false);
+  train_policy(pusht(), tiny("image"), tc, data, root / "img", false);
   PolicyRunner runner(root / "img/checkpoint.safetensors", 1, 2);
-  EXPECT_TRUE(runner.needs_images());
+  EXPECT_EQ(runner.inputs(), (std::vector<std::string>{"image", "agent_pos"}));
+  const auto                ag = data.fields.f32("agent_pos");
+  const auto                img = data.fields.u8("image");
   std::vector<float>        agent;
   std::vector<std::uint8_t> images;
   for (std::size_t r : {20u, 21u}) {
-    agent.insert(agent.end(), data.agent_pos.begin() + static_cast<std::ptrdiff_t>(r * 2),
-                 data.agent_pos.begin() + static_cast<std::ptrdiff_t>(r * 2 + 2));
-    images.insert(images.end(), data.images.begin() + static_cast<std::ptrdiff_t>(r * 27648),
-                  data.images.begin() + static_cast<std::ptrdiff_t>((r + 1) * 27648));
+    agent.insert(agent.end(), ag.begin() + static_cast<std::ptrdiff_t>(r * 2), ag.begin() + static_cast<std::ptrdiff_t>(r * 2 + 2));
+    images.insert(images.end(), img.begin() + static_cast<std::ptrdiff_t>(r * 27648),
+                  img.begin() + static_cast<std::ptrdiff_t>((r + 1) * 27648));
   }
   std::vector<float> a(8 * 2);
-  runner.act(ObsHistory{{}, agent, images, 96}, a, 3, 0);
+  runner.act(obs_batch({}, agent, images), a, 3, 0);
   for (float v : a) EXPECT_TRUE(std::isfinite(v));
 }
 

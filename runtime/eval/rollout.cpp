@@ -1,0 +1,237 @@
+#include "runtime/eval/rollout.h"
+
+#include <oneapi/tbb/flow_graph.h>
+
+#include <algorithm>
+#include <chrono>
+#include <memory>
+
+#include "common/error.h"
+#include "envs/video.h"
+
+namespace loom::runtime {
+
+nlohmann::json EvalResult::to_json() const {
+  nlohmann::json eps = nlohmann::json::array();
+  for (const auto& e : episodes) {
+    nlohmann::json j = {{"seed", e.seed}, {"split", e.test ? "test" : "train"}, {"score", e.score},
+                        {"success", e.success}, {"steps", e.steps}};
+    if (e.failed) j["failed"] = true;
+    for (const auto& [name, v] : e.maxima) j[name] = v;
+    eps.push_back(j);
+  }
+  return {{"test_mean_score", test_mean_score}, {"test_success_rate", test_success_rate},
+          {"train_mean_score", train_mean_score}, {"train_success_rate", train_success_rate},
+          {"seconds", seconds}, {"episodes", eps}};
+}
+
+EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options) {
+  const auto& pc = policy.config();
+  if (policy.batch() != protocol.episodes())
+    fail("policy batch {} != {} evaluation episodes", policy.batch(), protocol.episodes());
+  const ActionSource source{pc.n_obs_steps, pc.n_action_steps, policy.inputs(),
+                            [&](const FieldBatch& obs, std::span<float> actions, std::uint64_t call) {
+                              policy.act(obs, actions, options.sample_seed, call);
+                            }};
+  return evaluate(task, protocol, source, options);
+}
+
+namespace {
+
+// The observation history of one policy input: [N, To, width] of the env field slices it reads,
+// oldest step first.
+class InputHistory {
+ public:
+  InputHistory(const PolicyInput& in, const envs::EnvSpec& spec, int n, int to) : to_(static_cast<std::size_t>(to)) {
+    for (const auto& s : in.env) {
+      const int k = spec.field_index(s.key);
+      if (k < 0) fail("task {}: input '{}' reads env field '{}', which the env does not write", spec.task, in.name, s.key);
+      const auto& f   = spec.fields[static_cast<std::size_t>(k)];
+      const auto  row = static_cast<std::int64_t>(f.elements());
+      const auto  cnt = s.count < 0 ? row - s.begin : s.count;
+      if (s.begin < 0 || cnt < 1 || s.begin + cnt > row)
+        fail("task {}: slice [{}, {}) of env field '{}' is outside its {} values", spec.task, s.begin, s.begin + cnt,
+             s.key, row);
+      if (!parts_.empty() && f.dtype != dtype_) fail("task {}: input '{}' mixes float32 and uint8 fields", spec.task, in.name);
+      dtype_ = f.dtype;
+      parts_.push_back({k, static_cast<std::size_t>(s.begin), static_cast<std::size_t>(cnt)});
+      width_ += static_cast<std::size_t>(cnt);
+      if (in.env.size() == 1 && s.begin == 0 && s.count < 0)
+        row_shape_.assign(f.shape.begin(), f.shape.end());  // a whole field keeps its shape ([S, S, 3])
+    }
+    if (row_shape_.empty()) row_shape_ = {static_cast<std::int64_t>(width_)};
+    esize_ = envs::dtype_size(dtype_);
+    data_.resize(static_cast<std::size_t>(n) * to_ * width_ * esize_);
+  }
+
+  // Appends env i's current observation as the newest step (after shifting the older ones), or
+  // fills every step with it (after reset).
+  void push(envs::BatchBuffers& buf, std::size_t i, bool fill_all) {
+    const std::size_t row = width_ * esize_;
+    std::byte*        env = data_.data() + i * to_ * row;
+    if (!fill_all && to_ > 1) std::copy(env + row, env + to_ * row, env);
+    for (std::size_t k = fill_all ? 0 : to_ - 1; k < to_; ++k) {
+      std::byte* dst = env + k * row;
+      for (const auto& p : parts_) {
+        const std::byte* src = buf.row(p.field, static_cast<int>(i)) + p.begin * esize_;
+        dst                  = std::copy_n(src, p.count * esize_, dst);
+      }
+    }
+  }
+
+  FieldView view() const { return {dtype_, row_shape_, std::span<const std::byte>(data_)}; }
+
+ private:
+  struct Part {
+    int         field;
+    std::size_t begin, count;
+  };
+  std::size_t               to_, width_ = 0, esize_ = 4;
+  envs::DType               dtype_ = envs::DType::f32;
+  std::vector<Part>         parts_;
+  std::vector<std::int64_t> row_shape_;
+  std::vector<std::byte>    data_;
+};
+
+// One video frame: what the task's renderer needs of the state after a step, and the action that
+// led there (none after reset).
+struct Frame {
+  std::vector<float> snapshot;
+  std::vector<float> action;
+};
+
+// A recorded episode: its writer and the serial node that renders and encodes its frames.
+struct Recording {
+  std::unique_ptr<envs::VideoWriter>                                        writer;
+  std::vector<std::uint8_t>                                                 rgb;
+  std::unique_ptr<tbb::flow::function_node<Frame, tbb::flow::continue_msg>> node;
+};
+
+}  // namespace
+
+EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const ActionSource& source,
+                    const EvalOptions& options) {
+  const std::vector<std::uint64_t> seeds = protocol.seeds();
+  const int                        n     = static_cast<int>(seeds.size());
+  if (n == 0) fail("evaluation needs at least one episode");
+  if (protocol.max_steps < 1) fail("evaluation: max_steps must be >= 1, got {}", protocol.max_steps);
+  if (source.n_obs_steps < 1 || source.n_action_steps < 1) fail("evaluation: n_obs_steps and n_action_steps must be >= 1");
+  if (options.videos < 0 || options.videos > protocol.test_episodes)
+    fail("evaluation: {} videos requested but there are {} test episodes", options.videos, protocol.test_episodes);
+  if (options.videos > 0 && options.video_dir.empty()) fail("evaluation: videos need a video directory");
+  if (options.videos > 0 && !(task.snapshot && task.render)) fail("task {} cannot render videos", task.name);
+  const auto t0 = std::chrono::steady_clock::now();
+
+  std::unique_ptr<BatchedEnv> env = task.make_env(n, env_fields(task, source.inputs), protocol.max_steps);
+  env->reset(seeds);
+  const auto& spec = env->spec();
+  const auto  ad   = static_cast<std::size_t>(spec.action_dim);
+
+  const std::size_t         ta = static_cast<std::size_t>(source.n_action_steps);
+  std::vector<InputHistory> hist;
+  for (const auto& name : source.inputs) hist.emplace_back(task.input(name), spec, n, source.n_obs_steps);
+  auto push_obs = [&](std::size_t i, bool fill_all) {
+    for (auto& h : hist) h.push(env->buffers(), i, fill_all);
+  };
+  for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) push_obs(i, /*fill_all=*/true);
+  FieldBatch history;
+  for (std::size_t k = 0; k < hist.size(); ++k) history.set(source.inputs[k], hist[k].view());
+
+  // Per-episode maxima of scalar env fields, from the state after reset on.
+  std::vector<std::span<const float>> max_fields;
+  for (const auto& [field, name] : protocol.episode_max) {
+    const int k = spec.field_index(field);
+    if (k < 0 || spec.fields[static_cast<std::size_t>(k)].elements() != 1 ||
+        spec.fields[static_cast<std::size_t>(k)].dtype != envs::DType::f32)
+      fail("task {}: the protocol tracks env field '{}', which is not a scalar float field of the env", task.name, field);
+    max_fields.push_back(env->buffers().field<float>(k));
+  }
+
+  EvalResult r;
+  r.episodes.resize(static_cast<std::size_t>(n));
+  std::vector<bool> done(static_cast<std::size_t>(n), false);
+  for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
+    auto& e = r.episodes[i];
+    e.seed  = seeds[i];
+    e.test  = static_cast<int>(i) < protocol.test_episodes;
+    for (std::size_t m = 0; m < max_fields.size(); ++m) e.maxima.emplace_back(protocol.episode_max[m].second, max_fields[m][i]);
+  }
+
+  tbb::flow::graph       g;
+  std::vector<Recording> rec(static_cast<std::size_t>(options.videos));
+  const std::size_t frame_bytes = static_cast<std::size_t>(options.video_size) * static_cast<std::size_t>(options.video_size) * 3;
+  for (std::size_t v = 0; v < rec.size(); ++v) {
+    if (v == 0) std::filesystem::create_directories(options.video_dir);
+    auto& rv  = rec[v];
+    rv.writer = std::make_unique<envs::VideoWriter>(options.video_dir / ("test_" + std::to_string(seeds[v]) + ".mp4"),
+                                                    envs::VideoConfig{.width = options.video_size, .height = options.video_size});
+    rv.rgb.resize(frame_bytes);
+    rv.node = std::make_unique<tbb::flow::function_node<Frame, tbb::flow::continue_msg>>(
+        g, tbb::flow::serial, [&rv, &task, size = options.video_size](const Frame& f) {
+          task.render(f.snapshot, f.action.empty() ? nullptr : f.action.data(), size, rv.rgb);
+          rv.writer->write(rv.rgb);
+          return tbb::flow::continue_msg{};
+        });
+  }
+  auto record = [&](std::size_t i, const float* a) {
+    Frame f{task.snapshot(*env, static_cast<int>(i)), {}};
+    if (a != nullptr) f.action.assign(a, a + ad);
+    rec[i].node->try_put(std::move(f));
+  };
+  for (std::size_t v = 0; v < rec.size(); ++v) record(v, nullptr);
+
+  std::vector<float> plan(static_cast<std::size_t>(n) * ta * ad), act(static_cast<std::size_t>(n) * ad);
+  int                step = 0;
+  // One replanning call per message; the node sends itself the next call until every episode ended.
+  std::unique_ptr<tbb::flow::function_node<std::uint64_t, tbb::flow::continue_msg>> rollout;
+  rollout = std::make_unique<tbb::flow::function_node<std::uint64_t, tbb::flow::continue_msg>>(
+      g, tbb::flow::serial, [&](std::uint64_t call) {
+        source.act(history, plan, call);
+        for (std::size_t k = 0; k < ta && step < protocol.max_steps; ++k, ++step) {
+          for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
+            const std::span<float> a(&act[i * ad], ad);
+            if (done[i]) task.idle_action(*env, static_cast<int>(i), a);
+            else std::copy_n(&plan[(i * ta + k) * ad], ad, a.begin());
+          }
+          env->step(act);
+          for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
+            if (done[i]) continue;
+            auto&        e = r.episodes[i];
+            const double reward = env->reward()[i];
+            e.steps = step + 1;
+            e.score = protocol.score == EvalProtocol::Score::max_reward ? std::max(e.score, reward) : reward;
+            for (std::size_t m = 0; m < max_fields.size(); ++m)
+              e.maxima[m].second = std::max(e.maxima[m].second, static_cast<double>(max_fields[m][i]));
+            if (i < rec.size()) record(i, &act[i * ad]);
+            if (env->terminated()[i]) {
+              e.success = true;
+              done[i]   = true;
+            }
+            if (env->failed()[i]) {
+              e.failed = true;
+              done[i]  = true;
+            }
+            push_obs(i, /*fill_all=*/false);  // drop the oldest step, append the newest
+          }
+        }
+        const bool all_done = std::all_of(done.begin(), done.end(), [](bool d) { return d; });
+        if (step < protocol.max_steps && !all_done) rollout->try_put(call + 1);
+        return tbb::flow::continue_msg{};
+      });
+  rollout->try_put(0);
+  g.wait_for_all();  // rethrows an exception from any node
+  for (auto& rv : rec) rv.writer->finish();
+
+  double ts = 0, tsucc = 0, rs = 0, rsucc = 0;
+  int    nt = 0, nr = 0;
+  for (const auto& e : r.episodes) {
+    if (e.test) { ts += e.score; tsucc += e.success; ++nt; }
+    else { rs += e.score; rsucc += e.success; ++nr; }
+  }
+  if (nt) { r.test_mean_score = ts / nt; r.test_success_rate = tsucc / nt; }
+  if (nr) { r.train_mean_score = rs / nr; r.train_success_rate = rsucc / nr; }
+  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return r;
+}
+
+}  // namespace loom::runtime

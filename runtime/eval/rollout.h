@@ -1,0 +1,71 @@
+// Batched rollout evaluation of any policy on any task, as Diffusion Policy's env runners
+// (pusht.md 1.8): every episode of the protocol runs at once as one batch of envs; the policy sees
+// the last To observations of the inputs it reads (the first repeated after reset), its Ta
+// executed actions are stepped one env step each, an episode ends when its env terminates or fails
+// or after max_steps; score and success follow the task's protocol (runtime/task/task.h).
+//
+// Scheduling: one oneTBB flow graph per evaluation. A serial "rollout" node runs one replanning
+// call (batched policy inference, then the Ta env steps, each parallel over the batch) and
+// re-enqueues itself for the next call; each recorded episode has a serial "video" node that
+// renders a copied state and encodes it, so rendering and H.264 encoding run on the other cores
+// while the rollout continues. Frames reach each video node in order (a serial node's queue is
+// FIFO) and every env draws only from its own seed, so results and videos do not depend on the
+// thread count.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "runtime/data/field_batch.h"
+#include "runtime/policy_runner.h"
+#include "runtime/task/task.h"
+
+namespace loom::runtime {
+
+struct EvalOptions {
+  std::uint64_t sample_seed = 0;  // the policy's sampling noise
+  // Videos (DP records 4 test + 2 train episodes): the first `videos` test episodes are written to
+  // video_dir/test_<seed>.mp4, one frame after reset plus one per executed env step.
+  int                   videos     = 0;
+  std::filesystem::path video_dir;
+  int                   video_size = 256;  // px, square
+};
+
+struct EpisodeResult {
+  std::uint64_t seed    = 0;
+  bool          test    = true;
+  double        score   = 0.0;  // the protocol's score (max or final reward)
+  bool          success = false;
+  bool          failed  = false;  // the env failed numerically (the episode ended there)
+  int           steps   = 0;      // env steps executed (until the end or max_steps)
+  std::vector<std::pair<std::string, double>> maxima;  // the protocol's episode_max fields
+};
+
+struct EvalResult {
+  std::vector<EpisodeResult> episodes;  // test seeds first, then train seeds
+  double test_mean_score = 0, test_success_rate = 0, train_mean_score = 0, train_success_rate = 0;
+  double seconds = 0;
+  nlohmann::json to_json() const;
+};
+
+// What acts in an evaluation: given the observation history of the named policy inputs (fields
+// with rows [N * To], sample-major, oldest first; raw env units) and the replanning call's index,
+// writes [N, Ta, action_dim] actions.
+struct ActionSource {
+  int                      n_obs_steps    = 2;
+  int                      n_action_steps = 8;
+  std::vector<std::string> inputs;  // the policy inputs read (task input names)
+  std::function<void(const FieldBatch& obs, std::span<float> actions, std::uint64_t call)> act;
+};
+
+EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const ActionSource& source,
+                    const EvalOptions& options = {});
+// A trained policy; its batch must equal the protocol's number of episodes.
+EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options = {});
+
+}  // namespace loom::runtime

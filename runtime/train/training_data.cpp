@@ -1,0 +1,67 @@
+#include "runtime/train/training_data.h"
+
+#include "common/error.h"
+#include "envs/dataset/hdf5_dataset.h"
+#include "models/policy/obs_encoder.h"
+
+namespace loom::runtime {
+
+nlohmann::json PolicyNormalizers::to_json() const {
+  nlohmann::json j = {{"action", action.to_json()}};
+  for (const auto& [name, n] : inputs) j[name] = n.to_json();
+  return j;
+}
+
+PolicyNormalizers PolicyNormalizers::from_json(const nlohmann::json& j, const std::string& what) {
+  if (!j.is_object() || !j.contains("action")) fail("{}: normalizer needs an 'action' entry", what);
+  PolicyNormalizers n{{}, models::FieldNormalizer::from_json(j["action"], what + ".action")};
+  for (const auto& [k, v] : j.items()) {
+    if (k == "action") continue;
+    n.inputs.emplace(k == "obs" ? "state" : k, models::FieldNormalizer::from_json(v, what + "." + k));
+  }
+  return n;
+}
+
+std::vector<std::string> training_inputs(const models::PolicyConfig& policy) {
+  std::vector<std::string> in;
+  for (const auto& f : models::obs_fields(policy)) in.push_back(f.name);
+  in.push_back("action");
+  return in;
+}
+
+PolicyNormalizers fit_normalizers(const TrainingData& data) {
+  const auto fit = [&](const std::string& name) {
+    const auto& v = data.fields.at(name);
+    return models::FieldNormalizer::fit_limits(v.f32(name), static_cast<int>(v.row_elements()));
+  };
+  PolicyNormalizers n{{}, fit("action")};
+  for (const auto& name : data.fields.names())
+    if (name != "action" && data.fields.at(name).dtype == envs::DType::f32) n.inputs.emplace(name, fit(name));
+  return n;
+}
+
+TrainingData training_data(const Task& task, const envs::Dataset& ds, const models::PolicyConfig& policy) {
+  TrainingData d;
+  d.fields       = dataset_fields(task, ds, training_inputs(policy));
+  d.episode_ends = ds.episode_ends();
+  return d;
+}
+
+TrainingData load_training_data(const Task& task, const std::filesystem::path& dataset,
+                                const std::vector<std::string>& demos, const models::PolicyConfig& policy,
+                                bool normalize_on_all) {
+  const auto   reader = envs::DatasetReader::open(dataset);
+  const auto   inputs = training_inputs(policy);
+  TrainingData data   = training_data(task, reader.read(demos, dataset_keys(task, inputs)), policy);
+  if (normalize_on_all) {  // the vector inputs of every demo
+    std::vector<std::string> vec;
+    for (const auto& name : inputs)
+      if (data.fields.at(name).dtype == envs::DType::f32) vec.push_back(name);
+    TrainingData all;
+    all.fields       = dataset_fields(task, reader.read(reader.demos(), dataset_keys(task, vec)), vec);
+    data.normalizers = fit_normalizers(all);
+  }
+  return data;
+}
+
+}  // namespace loom::runtime
