@@ -67,6 +67,7 @@ loom_add_test(envs_cloth_render_test SOURCES envs/cloth_render_test.cpp LIBS loo
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common loom_envs)
 loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(runtime_task_adapter_test SOURCES runtime/task_adapter_test.cpp LIBS loom_runtime loom_envs)
+loom_add_test(runtime_train_step_test SOURCES runtime/train_step_test.cpp LIBS loom_runtime)
 loom_add_test(runtime_transformer_policy_test SOURCES runtime/transformer_policy_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(tools_train_cli_test SOURCES tools/train_cli_test.cpp tools/eval_cli_test.cpp tools/study_cli_test.cpp
               tools/train_backbone_cli_test.cpp

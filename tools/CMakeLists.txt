@@ -20,6 +20,5 @@ target_link_libraries(loom PRIVATE loom_runtime loom_models loom_envs loom_commo
   nlohmann_json::nlohmann_json spdlog::spdlog fmt::fmt Eigen3::Eigen TBB::tbb opencv_core Chipmunk::chipmunk
   Blosc::blosc hdf5::hdf5 SUNDIALS::cvode loom_warnings)
 
-# Rendering benchmark (Google Benchmark): run from the release build, never from ctest.
-add_executable(loom_render_bench render_bench.cpp)
-target_link_libraries(loom_render_bench PRIVATE loom_envs loom_common benchmark::benchmark loom_warnings)
+# Benchmark programs (never timed assertions in tests).
+add_subdirectory(bench)

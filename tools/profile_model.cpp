@@ -40,6 +40,7 @@
 #include "models/zoo.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
+#include "runtime/train/train_step.h"
 #include "runtime/threads.h"
 #include "tools/command.h"
 
@@ -160,28 +161,24 @@ void profile_training(const ProfileModelOptions& o, const models::CondUnet1dConf
   const ModelGraph    m     = build_model(g, o, cfg, o.batch);
   const graph::Tensor noise = g.input("noise", m.eps.shape());
   const graph::Tensor loss  = ops::mse_loss(m.eps, noise);
-  const auto             grads = ops::gradients(loss, g.params());
-  std::vector<graph::Tensor> outs{loss};
-  outs.insert(outs.end(), grads.begin(), grads.end());
-  graph::ParamStore ps;
-  ps.init_from(g, 1);
-  graph::Program p(g, outs, ps, {.workers = par.workers()});
-  graph::Rng     rng(2);
+  graph::ParamStore        ps;
+  runtime::TrainStepConfig sc;
+  sc.workers = par.workers();
+  runtime::TrainStep step(g, loss, ps, sc, 1);
+  graph::Program&    p = step.program();
+  graph::Rng         rng(2);
   for (float& v : p.input(m.x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (const graph::Tensor& in : m.uniform_inputs)
     for (float& v : p.input(in)) v = rng.uniform(-1, 1);
   for (float& v : p.input(m.t)) v = static_cast<float>(rng.below(100));
-  graph::AdamW                        opt(ps, {});
-  std::vector<std::span<const float>> gs;
-  for (const auto& gt : grads) gs.push_back(p.value(gt));
 
   std::vector<double> step_s, opt_s;
   for (int s = 0; s < o.steps + 2; ++s) {
     const auto t0 = Clock::now();
-    p.run(par);
+    step.forward_backward(par);
     const auto t1 = Clock::now();
-    opt.step(gs, par);
+    step.apply(par, -1.0);
     if (s >= 2) step_s.push_back(seconds_since(t0)), opt_s.push_back(seconds_since(t1));
   }
   const double med = median(step_s), opt_med = median(opt_s);

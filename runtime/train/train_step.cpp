@@ -47,8 +47,8 @@ TrainStep::TrainStep(graph::Graph& g, graph::Tensor loss, graph::ParamStore& sto
   }
 }
 
-float TrainStep::forward_backward(const graph::Parallel& par) {
-  prog_->run(par);
+float TrainStep::forward_backward(const graph::Parallel& par, bool reference) {
+  prog_->run(par, reference);
   return prog_->value(loss_)[0];
 }
 

@@ -49,8 +49,9 @@ class TrainStep {
   graph::ParamStore& store() { return store_; }
   const std::vector<std::string>& trainable() const { return names_; }
 
-  // Runs forward and backward on the inputs set in program(); returns the loss.
-  float forward_backward(const graph::Parallel& par);
+  // Runs forward and backward on the inputs set in program(); returns the loss. reference runs
+  // every op's single-threaded reference kernel (for checking the fast ones).
+  float forward_backward(const graph::Parallel& par, bool reference = false);
   // The trainable parameters' gradients of the last run, in trainable() order, writable in place.
   std::span<const std::span<float>> gradients() { return grads_; }
   // AdamW on the (possibly changed) gradients at learning rate lr.

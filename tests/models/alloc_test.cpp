@@ -12,6 +12,7 @@
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
+#include "runtime/train/train_step.h"
 
 extern "C" {
 void* __libc_malloc(std::size_t);
@@ -69,24 +70,20 @@ TEST(Allocation, SmallUnetTrainingStepAllocatesNothingAfterWarmup) {
   const graph::Tensor x = g.input("noisy_action", {b, 16, 2}), t = g.input("timestep", {b});
   const graph::Tensor cond = g.input("global_cond", {b, 10}), noise = g.input("noise", {b, 16, 2});
   const graph::Tensor loss  = ops::mse_loss(cond_unet1d(graph::Scope(g), x, t, cond, cfg), noise);
-  const auto          grads = ops::gradients(loss, g.params());
-  std::vector<graph::Tensor> outs{loss};
-  outs.insert(outs.end(), grads.begin(), grads.end());
-  graph::ParamStore ps;
-  ps.init_from(g, 1);
+  graph::ParamStore        ps;
+  runtime::TrainStepConfig sc;
+  sc.workers = 2;
+  runtime::TrainStep   train(g, loss, ps, sc, 1);  // the training loop's step, as runtime/train/trainer.cpp uses it
   runtime::TbbParallel par(2);
-  graph::Program       p(g, outs, ps, {.workers = 2});
+  graph::Program&      p = train.program();
   graph::Rng           rng(2);
   for (float& v : p.input(x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
   for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
-  graph::AdamW                        opt(ps, {});
-  std::vector<std::span<const float>> gs;
-  for (const auto& gt : grads) gs.push_back(p.value(gt));
   auto step = [&] {
-    p.run(par);
-    opt.step(gs, par);
+    train.forward_backward(par);
+    train.apply(par, -1.0);
   };
   for (int i = 0; i < 3; ++i) step();  // warm-up: packing buffers, JIT kernels, worker threads
   g_allocs = 0;

@@ -1,4 +1,5 @@
-// A whole training step of a small ConditionalUnet1D: forward, MSE on the noise, backward, AdamW.
+// A whole training step of a small ConditionalUnet1D (runtime::TrainStep, as training uses it):
+// forward, MSE on the noise, backward, AdamW.
 // The loss falls on a fixed batch, and parameters after several steps are bit-identical at 1 and
 // 2 threads and in the reference kernels up to rounding.
 #include <gtest/gtest.h>
@@ -10,14 +11,14 @@
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
+#include "runtime/train/train_step.h"
 
 namespace loom::models {
 namespace {
 
 struct TrainGraph {
-  graph::Graph               g;
-  graph::Tensor              sample, t, cond, noise, loss;
-  std::vector<graph::Tensor> params, grads;
+  graph::Graph  g;
+  graph::Tensor sample, t, cond, noise, loss;
 };
 
 CondUnet1dConfig small_config() {
@@ -36,32 +37,27 @@ void build(TrainGraph& tg, const CondUnet1dConfig& cfg, std::int64_t b) {
   tg.noise        = g.input("noise", {b, 16, cfg.input_dim});
   const graph::Tensor pred = cond_unet1d(graph::Scope(g), tg.sample, tg.t, tg.cond, cfg);
   tg.loss                  = ops::mse_loss(pred, tg.noise);
-  tg.params                = g.params();
-  tg.grads                 = ops::gradients(tg.loss, tg.params);
 }
 
 // Runs `steps` AdamW steps on one fixed batch; returns the losses and a hash of the parameters.
 std::pair<std::vector<float>, std::uint64_t> train(const graph::Parallel& par, int steps, bool reference = false) {
   TrainGraph tg;
   build(tg, small_config(), 8);
-  graph::ParamStore ps;
-  ps.init_from(tg.g, 42);
-  std::vector<graph::Tensor> outs{tg.loss};
-  outs.insert(outs.end(), tg.grads.begin(), tg.grads.end());
-  graph::Program p(tg.g, outs, ps, {.workers = par.workers()});
-  graph::Rng     rng(3);
+  graph::ParamStore        ps;
+  runtime::TrainStepConfig sc;
+  sc.adamw   = {.lr = 1e-3};
+  sc.workers = par.workers();
+  runtime::TrainStep step(tg.g, tg.loss, ps, sc, 42);
+  graph::Program&    p = step.program();
+  graph::Rng         rng(3);
   for (float& v : p.input(tg.sample)) v = rng.normal();
   for (float& v : p.input(tg.noise)) v = rng.normal();
   for (float& v : p.input(tg.cond)) v = rng.uniform(-1, 1);
   for (float& v : p.input(tg.t)) v = static_cast<float>(rng.below(100));
-  graph::AdamW       opt(ps, {.lr = 1e-3});
   std::vector<float> losses;
   for (int s = 0; s < steps; ++s) {
-    p.run(par, reference);
-    losses.push_back(p.value(tg.loss)[0]);
-    std::vector<std::span<const float>> grads;
-    for (const graph::Tensor& gt : tg.grads) grads.push_back(p.value(gt));
-    opt.step(grads, par);
+    losses.push_back(step.forward_backward(par, reference));
+    step.apply(par, -1.0);
   }
   Hasher h;
   for (const auto& e : ps) h.add(std::span<const float>(e.value.data(), static_cast<std::size_t>(e.value.size())));
@@ -109,10 +105,9 @@ TEST(TrainStep, MemoryPlanReusesActivations) {
   build(tg, small_config(), 8);
   graph::ParamStore ps;
   ps.init_from(tg.g, 1);
-  graph::Program p(tg.g, {tg.loss}, ps);
-  std::vector<graph::Tensor> outs{tg.loss};
-  outs.insert(outs.end(), tg.grads.begin(), tg.grads.end());
-  graph::Program pt(tg.g, outs, ps);
+  graph::Program           p(tg.g, {tg.loss}, ps);
+  runtime::TrainStep       step(tg.g, tg.loss, ps, {}, 1);
+  const graph::Program&    pt = step.program();
   EXPECT_LT(p.plan().arena_bytes() * 2, p.plan().naive_bytes());
   EXPECT_LT(pt.plan().arena_bytes() * 2, pt.plan().naive_bytes());
   RecordProperty("train_arena_bytes", std::to_string(pt.plan().arena_bytes()));

@@ -14,6 +14,7 @@
 #include "graph/optim.h"
 #include "graph/parallel.h"
 #include "graph/program.h"
+#include "runtime/train/train_step.h"
 
 namespace loom::bench {
 
@@ -23,14 +24,14 @@ struct StepTimes {
 
 // Times program.run + opt.step; `before_step` (may be empty) runs untimed before each step, e.g.
 // to draw a fresh dropout seed.
-inline StepTimes time_training_steps(graph::Program& p, graph::AdamW& opt, std::span<const std::span<const float>> grads,
-                                     const graph::Parallel& par, int steps, const std::function<void()>& before_step = {}) {
+inline StepTimes time_training_steps(runtime::TrainStep& step, const graph::Parallel& par, int steps,
+                                     const std::function<void()>& before_step = {}) {
   std::vector<double> ms;
   for (int s = 0; s < steps + 2; ++s) {
     if (before_step) before_step();
     const auto t0 = std::chrono::steady_clock::now();
-    p.run(par);
-    opt.step(grads, par);
+    step.forward_backward(par);
+    step.apply(par, -1.0);
     const auto t1 = std::chrono::steady_clock::now();
     if (s >= 2) ms.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
   }

@@ -14,7 +14,7 @@
 #include "graph/optim.h"
 #include "graph/program.h"
 #include "graph/rng.h"
-#include "models/bench/bench_util.h"
+#include "tools/bench/bench_util.h"
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -50,24 +50,19 @@ int main(int argc, char** argv) {
   graph::Tensor       cond  = g.input("global_cond", {b, cfg.global_cond_dim});
   graph::Tensor       noise = g.input("noise", {b, 16, cfg.input_dim});
   graph::Tensor       loss  = ops::mse_loss(models::cond_unet1d(graph::Scope(g), x, t, cond, cfg), noise);
-  auto                params = g.params();
-  auto                grads  = ops::gradients(loss, params);
-  std::vector<graph::Tensor> outs{loss};
-  outs.insert(outs.end(), grads.begin(), grads.end());
-  graph::ParamStore ps;
-  ps.init_from(g, 1);
+  graph::ParamStore       ps;
+  runtime::TrainStepConfig sc;
+  sc.workers = threads;
+  runtime::TrainStep   step(g, loss, ps, sc, 1);
   runtime::TbbParallel par(threads);
-  graph::Program       p(g, outs, ps, {.workers = threads});
+  graph::Program&      p = step.program();
   graph::Rng           rng(2);
   for (float& v : p.input(x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
   for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
-  graph::AdamW opt(ps, {});
-  std::vector<std::span<const float>> gs;
-  for (const auto& gt : grads) gs.push_back(p.value(gt));
 
-  const bench::StepTimes st = bench::time_training_steps(p, opt, gs, par, steps);
+  const bench::StepTimes st = bench::time_training_steps(step, par, steps);
   bench::print_op_profile(p, par);
   fmt::print("{{{}}}\n", bench::step_json_fields(st, b, threads, g.param_count(), p, p.value(loss)[0]));
   return 0;

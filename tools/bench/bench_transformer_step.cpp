@@ -12,7 +12,7 @@
 #include "graph/optim.h"
 #include "graph/program.h"
 #include "graph/rng.h"
-#include "models/bench/bench_util.h"
+#include "tools/bench/bench_util.h"
 #include "models/transformer/transformer_for_diffusion.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -40,26 +40,22 @@ int main(int argc, char** argv) {
   graph::Tensor seed  = ops::dropout_seed(g);
   graph::Tensor loss  = ops::mse_loss(models::transformer_for_diffusion(graph::Scope(g), x, t, cond, cfg, {seed}), noise);
   models::apply_dp_transformer_init(g, cfg);
-  auto                       params = g.params();
-  auto                       grads  = ops::gradients(loss, params);
-  std::vector<graph::Tensor> outs{loss};
-  outs.insert(outs.end(), grads.begin(), grads.end());
-  graph::ParamStore ps;
-  ps.init_from(g, 1);
+  graph::ParamStore        ps;
+  runtime::TrainStepConfig sc;
+  sc.adamw   = {.lr = 1e-4, .beta1 = 0.9, .beta2 = 0.95, .weight_decay = 0.1};
+  for (const std::string& n : models::transformer_no_decay_params(g)) sc.weight_decay.emplace_back(n, 0.0);
+  sc.workers = threads;
+  runtime::TrainStep   step(g, loss, ps, sc, 1);
   runtime::TbbParallel par(threads);
-  graph::Program       p(g, outs, ps, {.workers = threads});
+  graph::Program&      p = step.program();
   graph::Rng           rng(2);
   for (float& v : p.input(x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
   for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
-  graph::AdamW opt(ps, {.lr = 1e-4, .beta1 = 0.9, .beta2 = 0.95, .weight_decay = 0.1});
-  for (const std::string& n : models::transformer_no_decay_params(g)) opt.exclude_from_weight_decay(n);
-  std::vector<std::span<const float>> gs;
-  for (const auto& gt : grads) gs.push_back(p.value(gt));
 
   const bench::StepTimes st =
-      bench::time_training_steps(p, opt, gs, par, steps, [&] { ops::set_dropout_seed(p.input(seed), rng.next_u64()); });
+      bench::time_training_steps(step, par, steps, [&] { ops::set_dropout_seed(p.input(seed), rng.next_u64()); });
   bench::print_op_profile(p, par);
   fmt::print("{{\"model\": \"transformer_for_diffusion\", {}}}\n",
              bench::step_json_fields(st, b, threads, g.param_count(), p, p.value(loss)[0]));
