@@ -1,6 +1,26 @@
-add_library(loom_runtime STATIC threads.cpp tbb_parallel.cpp windows.cpp
-  data/field_batch.cpp task/task.cpp task/task_pusht.cpp
-  train/trainer.cpp train/train_step.cpp train/run_dir.cpp train/training_data.cpp train/periodic_eval.cpp
-  train/run_config.cpp obs_feed.cpp policy_runner.cpp eval/rollout.cpp
-  study/study.cpp study/study_report.cpp)
-target_link_libraries(loom_runtime PUBLIC loom_common loom_graph loom_models loom_envs TBB::tbb PRIVATE loom_warnings)
+# runtime/: the scheduling core at the top (thread limit, the oneTBB Parallel, the env pool), and
+# below it one library per concern, each depending only on the ones before it:
+#   data (named fields, windows, observation feeding) <- task (adapters) <- eval (policy runner,
+#   rollouts) <- train (training step, loop, run directory, periodic eval) <- study.
+add_library(loom_runtime_core STATIC threads.cpp tbb_parallel.cpp)
+target_link_libraries(loom_runtime_core PUBLIC loom_common loom_graph loom_envs TBB::tbb PRIVATE loom_warnings)
+
+add_library(loom_runtime_data STATIC data/field_batch.cpp data/windows.cpp data/obs_feed.cpp)
+target_link_libraries(loom_runtime_data PUBLIC loom_runtime_core loom_models PRIVATE loom_warnings)
+
+add_library(loom_runtime_task STATIC task/task.cpp task/task_pusht.cpp)
+target_link_libraries(loom_runtime_task PUBLIC loom_runtime_data PRIVATE loom_warnings)
+
+add_library(loom_runtime_eval STATIC eval/policy_runner.cpp eval/rollout.cpp)
+target_link_libraries(loom_runtime_eval PUBLIC loom_runtime_task PRIVATE loom_warnings)
+
+add_library(loom_runtime_train STATIC train/train_step.cpp train/run_dir.cpp train/training_data.cpp
+  train/periodic_eval.cpp train/trainer.cpp train/run_config.cpp)
+target_link_libraries(loom_runtime_train PUBLIC loom_runtime_eval PRIVATE loom_warnings)
+
+add_library(loom_runtime_study STATIC study/study.cpp study/study_report.cpp)
+target_link_libraries(loom_runtime_study PUBLIC loom_runtime_train PRIVATE loom_warnings)
+
+# Everything above, for the CLI and the tests.
+add_library(loom_runtime INTERFACE)
+target_link_libraries(loom_runtime INTERFACE loom_runtime_study)

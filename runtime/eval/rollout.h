@@ -22,7 +22,7 @@
 #include <vector>
 
 #include "runtime/data/field_batch.h"
-#include "runtime/policy_runner.h"
+#include "runtime/eval/policy_runner.h"
 #include "runtime/task/task.h"
 
 namespace loom::runtime {

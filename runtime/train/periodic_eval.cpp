@@ -7,7 +7,7 @@
 #include "common/atomic_file.h"
 #include "common/error.h"
 #include "runtime/eval/rollout.h"
-#include "runtime/policy_runner.h"
+#include "runtime/eval/policy_runner.h"
 
 namespace loom::runtime {
 

@@ -18,7 +18,7 @@
 #include "runtime/train/batch_sampler.h"
 #include "runtime/train/run_dir.h"
 #include "runtime/train/train_step.h"
-#include "runtime/windows.h"
+#include "runtime/data/windows.h"
 
 namespace loom::runtime {
 

@@ -1,6 +1,6 @@
 // Training a diffusion policy on demonstrations of any task: DP's training loop
 // (train_diffusion_unet_* workspaces) on loom's engine. Per step: a batch of windows
-// (runtime/windows.h) drawn by the batch sampler, observations and actions normalized with limits
+// (runtime/data/windows.h) drawn by the batch sampler, observations and actions normalized with limits
 // fitted on the training data,
 // timesteps and noise from seeded streams, forward + MSE + backward, AdamW with cosine LR and
 // warm-up, then the EMA update. Everything random is drawn from Rng(seed) streams named by purpose

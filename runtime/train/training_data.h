@@ -14,14 +14,14 @@
 #include "models/normalizer.h"
 #include "models/policy/diffusion_policy.h"
 #include "runtime/data/field_batch.h"
-#include "runtime/obs_feed.h"
+#include "runtime/data/obs_feed.h"
 #include "runtime/task/task.h"
 
 namespace loom::runtime {
 
 // Limits normalizers (DP's default) of the policy's vector inputs by field name, and of the
 // action, saved in the checkpoint config as {"action": ..., "<field>": ...}. Images use DP's fixed
-// range map (runtime/obs_feed.h).
+// range map (runtime/data/obs_feed.h).
 struct PolicyNormalizers {
   FieldNormalizers        inputs;  // "state", "agent_pos", ...
   models::FieldNormalizer action;

@@ -12,7 +12,7 @@
 #include "envs/batch_env.h"
 #include "graph/rng.h"
 #include "runtime/eval/rollout.h"
-#include "runtime/policy_runner.h"
+#include "runtime/eval/policy_runner.h"
 #include "runtime/task/task.h"
 #include "runtime/train/trainer.h"
 #include "tests/test_util.h"

@@ -20,7 +20,7 @@
 #include "graph/safetensors.h"
 #include "models/policy/obs_encoder.h"
 #include "ops/ops.h"
-#include "runtime/policy_runner.h"
+#include "runtime/eval/policy_runner.h"
 #include "runtime/tbb_parallel.h"
 #include "runtime/train/run_config.h"
 #include "runtime/train/trainer.h"

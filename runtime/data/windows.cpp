@@ -1,4 +1,4 @@
-#include "runtime/windows.h"
+#include "runtime/data/windows.h"
 
 #include <algorithm>
 #include <cstring>

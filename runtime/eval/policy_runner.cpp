@@ -1,4 +1,4 @@
-#include "runtime/policy_runner.h"
+#include "runtime/eval/policy_runner.h"
 
 #include "common/error.h"
 #include "graph/program.h"

@@ -1,4 +1,4 @@
-#include "runtime/obs_feed.h"
+#include "runtime/data/obs_feed.h"
 
 #include <algorithm>
 
