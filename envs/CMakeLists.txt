@@ -14,6 +14,7 @@ add_library(loom_envs STATIC
   pusht/pusht_reward.cpp
   pusht/pusht_contacts.cpp
   pusht/pusht_render.cpp
+  pusht/pusht_config.cpp
   # shared
   video.cpp
 )

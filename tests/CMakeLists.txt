@@ -20,6 +20,8 @@ add_dependencies(loom_test_util loom)
 # One line per test binary; keep them grouped by folder.
 loom_add_test(common_test SOURCES common/shared_data_test.cpp common/atomic_file_test.cpp
               LIBS loom_common nlohmann_json::nlohmann_json)
+loom_add_test(common_config_test SOURCES common/config_test.cpp LIBS loom_runtime loom_envs)
+target_compile_definitions(common_config_test PRIVATE LOOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 loom_add_test(cli_test SOURCES tools/cli_test.cpp LIBS loom_common nlohmann_json::nlohmann_json)
 loom_add_test(envs_zarr_test SOURCES envs/zarr_test.cpp LIBS loom_envs)
 loom_add_test(runtime_env_pool_test SOURCES runtime/env_pool_test.cpp LIBS loom_runtime)
@@ -68,7 +70,7 @@ loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common l
 loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(runtime_transformer_policy_test SOURCES runtime/transformer_policy_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(tools_train_cli_test SOURCES tools/train_cli_test.cpp tools/eval_cli_test.cpp tools/study_cli_test.cpp
-              tools/train_backbone_cli_test.cpp
+              tools/train_backbone_cli_test.cpp tools/config_cli_test.cpp
               tools/train_cli_util.cpp LIBS loom_envs loom_runtime nlohmann_json::nlohmann_json opencv_core
               opencv_imgproc opencv_videoio)
 loom_add_test(models_zoo_test SOURCES models/zoo_test.cpp LIBS loom_models)

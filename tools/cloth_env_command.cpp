@@ -12,6 +12,7 @@
 
 #include "common/atomic_file.h"
 #include "common/error.h"
+#include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
@@ -27,7 +28,9 @@ struct ClothOptions {
   std::string   resolution = "cpu";
   std::uint64_t seed       = 0;
   std::string   policy     = "random";
-  std::string   expert     = "gentle";  // the scripted expert's named config (cloth_expert.h)
+  std::string   expert;                 // the scripted expert's named config (cloth_expert.h); empty: the config's
+  std::string   config;                 // --config FILE|PRESET (envs/cloth/cloth_config.h); empty: --resolution's preset
+  std::vector<std::string> sets;
   int           steps      = 100;
   std::string   variations, out, dump, actions, video;
   int           video_size = 480;  // px, square
@@ -73,13 +76,14 @@ bool ends_with(const std::string& s, const std::string& suffix) {
 
 void run_cloth(const ClothOptions& o) {
   using namespace envs::cloth;
-  ClothFoldConfig cfg = ClothFoldConfig::named(o.resolution);
+  const ClothRunConfig run = resolve_cloth_config(o.config, o.resolution, o.expert, o.sets);
+  ClothFoldConfig      cfg = run.env;
   if (!o.variations.empty()) cfg.variations = std::make_shared<const VariationSet>(load_variations(o.variations));
   envs::Batch<ClothFold> batch(cfg, 1);
   ClothFold&             env  = batch.env(0);
   const envs::Slot       slot = batch.buffers().slot(0);
   env.reset(o.seed, slot);
-  ClothFoldExpert expert(ClothExpertConfig::named(o.expert));
+  ClothFoldExpert expert(run.expert);
   expert.reset(env);
   std::mt19937_64                        rng(o.seed ^ 0x5eedull);
   std::uniform_real_distribution<float>  u(-1.0f, 1.0f);
@@ -148,7 +152,7 @@ void run_cloth(const ClothOptions& o) {
     const auto T1                    = static_cast<std::int64_t>(steps + 1);
     ep.arrays["actions"]             = envs::Array::f32({T1, 8}, dump_act);
     ep.arrays["obs/particles"]       = envs::Array::f32({T1, static_cast<std::int64_t>(dimx0) * dimy0, 3}, dump_pos);
-    const std::string args = fmt::format(R"({{"resolution":"{}","seed":{},"dimx":{},"dimy":{},"spacing":{}}})", o.resolution, o.seed,
+    const std::string args = fmt::format(R"({{"resolution":"{}","seed":{},"dimx":{},"dimy":{},"spacing":{}}})", cfg.resolution, o.seed,
                                          dimx0, dimy0, cfg.spacing);
     envs::write_dataset(o.dump, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = R"({"tool":"loom env clothfold --dump"})"},
                         {}, [&](envs::DatasetWriter& w) { w.add_demo(ep); });
@@ -159,12 +163,16 @@ void run_cloth(const ClothOptions& o) {
 }
 
 void add_cloth_options(CLI::App* cmd, const std::shared_ptr<ClothOptions>& opts) {
-  cmd->add_option("--resolution", opts->resolution, "cpu or softgym")->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
+  auto* res = cmd->add_option("--resolution", opts->resolution, "cpu or softgym (the preset configs/clothfold/<name>.json)")
+                  ->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
+  cmd->add_option("--config", opts->config, "ClothFold config: a file or preset (cpu, softgym) with 'env' and 'expert'")->excludes(res);
+  cmd->add_option("--set", opts->sets, "Override one config value, KEY.PATH=VALUE (e.g. env.physics.bend_k=0.2); repeatable")
+      ->allow_extra_args(false);
   cmd->add_option("--seed", opts->seed, "Episode seed")->capture_default_str();
   cmd->add_option("--policy", opts->policy, "random, expert or still")->check(CLI::IsMember({"random", "expert", "still"}))->capture_default_str();
-  cmd->add_option("--expert", opts->expert, "With --policy expert: gentle (half-speed lift) or dmfd (the reference expert)")
-      ->check(CLI::IsMember({"gentle", "dmfd"}))
-      ->capture_default_str();
+  cmd->add_option("--expert", opts->expert,
+                  "With --policy expert: gentle (half-speed lift) or dmfd (the reference expert) (default: the config's; presets: gentle)")
+      ->check(CLI::IsMember({"gentle", "dmfd"}));
   cmd->add_option("--steps", opts->steps, "Env steps")->check(CLI::Range(1, 100000))->capture_default_str();
   cmd->add_option("--variations", opts->variations, "Cached variations file (default: generate from the seed)");
   cmd->add_option("--out", opts->out, "Per-step CSV")->required();

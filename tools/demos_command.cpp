@@ -15,11 +15,14 @@
 // normalized_performance [L, 1] are the values *after* it; variation [L, 1] the variation id.
 #include <spdlog/spdlog.h>
 
+#include <optional>
+
 #include <memory>
 #include <string>
 #include <vector>
 
 #include "common/error.h"
+#include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
@@ -34,8 +37,11 @@ namespace {
 struct DemosOptions {
   std::string   task = "clothfold";
   std::string   resolution = "cpu";
-  std::string   expert = "gentle";  // the scripted expert's named config (cloth_expert.h)
-  int           episodes = 8, variations = 0, images = 0, envs = 4, max_attempts = 5, horizon = 0;
+  std::string   expert;             // the scripted expert's named config (cloth_expert.h); empty: the config's
+  std::string   config;             // --config FILE|PRESET (envs/cloth/cloth_config.h); empty: --resolution's preset
+  std::vector<std::string> sets;
+  std::optional<int> images;        // image side (px); unset: the config's (presets: 0, none)
+  int           episodes = 8, variations = 0, envs = 4, max_attempts = 5, horizon = 0;
   std::uint64_t seed = 0;
   std::string   out;
 };
@@ -51,24 +57,26 @@ void run_demos(const DemosOptions& o) {
   using namespace envs::cloth;
   LOOM_CHECK(o.task == "clothfold", "--task: only 'clothfold' has a scripted expert, got '{}'", o.task);
   const int V = o.variations > 0 ? o.variations : std::max(1, (o.episodes + 7) / 8);  // D:V = 8:1 by default
-  ClothFoldConfig cfg = ClothFoldConfig::named(o.resolution);
-  cfg.image_size      = o.images;
+  const ClothRunConfig run = resolve_cloth_config(o.config, o.resolution, o.expert, o.sets);
+  ClothFoldConfig      cfg = run.env;
+  if (o.images) cfg.image_size = *o.images;
   if (o.horizon > 0) cfg.horizon = o.horizon;  // shorter episodes (tests); the expert's phase 4 still starts at step 90
-  spdlog::info("demos: generating {} variations ({}) from seed {}", V, o.resolution, o.seed);
+  spdlog::info("demos: generating {} variations ({}) from seed {}", V, cfg.resolution, o.seed);
   auto set = std::make_shared<VariationSet>(generate_variations(cfg, V, o.seed));
   LOOM_CHECK(set->train_count() > 0, "--variations {}: the training split (80%) is empty; use at least 2", V);
   cfg.variations = set;
 
   const int               n_env = std::min(o.envs, o.episodes);
   envs::Batch<ClothFold>  batch(cfg, n_env);
-  const ClothExpertConfig expert_cfg = ClothExpertConfig::named(o.expert);
+  const ClothExpertConfig expert_cfg = run.expert;
   std::vector<ClothFoldExpert> experts(static_cast<std::size_t>(n_env), ClothFoldExpert(expert_cfg));
   const int               H = cfg.horizon;
   auto&                   buf = batch.buffers();
   const int k_kp = buf.spec().field_index("key_point"), k_img = buf.spec().field_index("image");
   const int k_pf = buf.spec().field_index("performance"), k_np = buf.spec().field_index("normalized_performance");
   const int k_var = buf.spec().field_index("variation");
-  const std::size_t img_bytes = o.images > 0 ? static_cast<std::size_t>(o.images) * o.images * 3 : 0;
+  const int         S = cfg.image_size;
+  const std::size_t img_bytes = S > 0 ? static_cast<std::size_t>(S) * S * 3 : 0;
 
   std::vector<envs::Episode> done(static_cast<std::size_t>(o.episodes));
   std::vector<int>           attempts(static_cast<std::size_t>(o.episodes), 0);
@@ -131,7 +139,7 @@ void run_demos(const DemosOptions& o) {
         ep.arrays["normalized_performance"] = envs::Array::f32({H, 1}, rows(norm, 1));
         ep.arrays["variation"]              = envs::Array::f32({H, 1}, rows(var, 1));
         if (img_bytes)
-          ep.arrays["obs/image"] = envs::Array::u8({H, o.images, o.images, 3},
+          ep.arrays["obs/image"] = envs::Array::u8({H, S, S, 3},
                                                    std::vector<std::uint8_t>(img.begin() + static_cast<std::ptrdiff_t>(e * H * img_bytes),
                                                                              img.begin() + static_cast<std::ptrdiff_t>((e + 1) * H * img_bytes)));
         done[ui] = std::move(ep);
@@ -147,10 +155,17 @@ void run_demos(const DemosOptions& o) {
   mean /= o.episodes;
   const std::string args = fmt::format(
       R"({{"resolution":"{}","spacing":{},"horizon":{},"action_repeat":{},"image_size":{},"variations":{},"variation_seed":{},"train_ids":[0,{}],"eval_ids":[{},{}]}})",
-      o.resolution, cfg.spacing, H, cfg.action_repeat, o.images, V, o.seed, set->train_count(), set->train_count(), V);
-  const std::string source = fmt::format(
+      cfg.resolution, cfg.spacing, H, cfg.action_repeat, cfg.image_size, V, o.seed, set->train_count(), set->train_count(), V);
+  std::string source = fmt::format(
       R"({{"tool":"loom demos","policy":"dmfd_scripted_expert","expert":"{}","lift_speed":{},"seed":{},"redone_after_failure":{},"mean_final_normalized_performance":{:.6f}}})",
       expert_cfg.name, expert_cfg.lift_speed, o.seed, redone, mean);
+  {  // the resolved config the demos were made with (horizon and images as used)
+    auto src      = nlohmann::json::parse(source);
+    auto resolved = run;
+    resolved.env  = cfg;
+    src["config"] = config::to_json(resolved);
+    source        = src.dump();
+  }
   envs::write_dataset(o.out, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = source}, {},
                       [&](envs::DatasetWriter& w) {
                         for (const auto& ep : done) w.add_demo(ep);
@@ -170,10 +185,14 @@ RunFn add_demos_command(CLI::App& root) {
   cmd->add_option("--variations", o->variations, "Cached initial states V (default: D / 8)")->check(CLI::Range(0, 100000));
   cmd->add_option("--seed", o->seed, "Seed of the variation set and of the demos")->capture_default_str();
   cmd->add_option("--images", o->images, "Also store obs/image [S, S, 3] (e.g. 32 as DMfD, 128)")->check(CLI::Range(0, 512));
-  cmd->add_option("--expert", o->expert, "gentle (DMfD's expert lifting at half speed) or dmfd (the reference expert)")
-      ->check(CLI::IsMember({"gentle", "dmfd"}))
-      ->capture_default_str();
-  cmd->add_option("--resolution", o->resolution, "cpu or softgym")->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
+  cmd->add_option("--expert", o->expert,
+                  "gentle (DMfD's expert lifting at half speed) or dmfd (the reference expert) (default: the config's; presets: gentle)")
+      ->check(CLI::IsMember({"gentle", "dmfd"}));
+  auto* res = cmd->add_option("--resolution", o->resolution, "cpu or softgym (the preset configs/clothfold/<name>.json)")
+                  ->check(CLI::IsMember({"cpu", "softgym"}))->capture_default_str();
+  cmd->add_option("--config", o->config, "ClothFold config: a file or preset (cpu, softgym) with 'env' and 'expert'")->excludes(res);
+  cmd->add_option("--set", o->sets, "Override one config value, KEY.PATH=VALUE (e.g. env.physics.bend_k=0.2); repeatable")
+      ->allow_extra_args(false);
   cmd->add_option("--envs", o->envs, "Envs stepped in parallel (does not change the output)")->check(CLI::Range(1, 1024))->capture_default_str();
   cmd->add_option("--horizon", o->horizon, "Steps per demo (default: the task's 100)")->check(CLI::Range(1, 10000));
   cmd->add_option("--out", o->out, "Output .h5 (written atomically)")->required();

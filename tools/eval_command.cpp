@@ -4,8 +4,13 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
 
 #include "common/atomic_file.h"
+#include "common/config.h"
+#include "common/presets.h"
 #include "common/error.h"
 #include "runtime/pusht_eval.h"
 #include "runtime/threads.h"
@@ -15,55 +20,104 @@ namespace loom::tools {
 
 namespace {
 
-struct EvalOptions {
-  std::string   checkpoint;
-  std::string   task = "pusht";
-  int           n_test = 50, n_train = 6;
+// The evaluation settings `--config FILE` holds (every key optional; defaults: DP's protocol).
+struct EvalSettings {
+  int           test_episodes = 50, train_episodes = 6;
   std::uint64_t test_start = 100000, train_start = 0;
   int           max_steps = 300;
-  std::string   sampler;
-  int           inference_steps = 0;
-  std::uint64_t seed = 0;
-  std::string   out;
+  std::string   sampler;              // "" = the policy's
+  int           inference_steps = 0;  // 0 = the policy's
+  std::uint64_t seed = 0;             // sampling noise
   int           videos = 0, video_size = 256;
-  bool          quiet = false;
 };
 
-void run_eval(const EvalOptions& o) {
+const config::Table<EvalSettings>& config_table(const EvalSettings*) {
+  using C = EvalSettings;
+  return config::make_table<C>([](config::Table<C>& t) {
+    auto non_negative = [](int v) { return v >= 0; };
+    t.field("test_episodes", &C::test_episodes, "test episodes (seeds from test_start)").check(non_negative, ">= 0");
+    t.field("test_start", &C::test_start, "first test seed");
+    t.field("train_episodes", &C::train_episodes, "train-seed episodes (seeds from train_start)").check(non_negative, ">= 0");
+    t.field("train_start", &C::train_start, "first train seed");
+    t.field("max_steps", &C::max_steps, "env steps per episode").check([](int v) { return v >= 1; }, ">= 1");
+    t.field("sampler", &C::sampler, "\"\" (the policy's) | ddpm | ddim")
+        .check([](const std::string& v) { return v.empty() || v == "ddpm" || v == "ddim"; }, "\"\", \"ddpm\" or \"ddim\"");
+    t.field("inference_steps", &C::inference_steps, "denoising steps; 0 = the policy's").check(non_negative, ">= 0");
+    t.field("seed", &C::seed, "seed of the sampling noise");
+    t.field("videos", &C::videos, "videos of the first K test episodes").check(non_negative, ">= 0");
+    t.field("video_size", &C::video_size, "video side (px)").check([](int v) { return v >= 16; }, ">= 16");
+  });
+}
+
+struct EvalOptions {
+  std::string              checkpoint;
+  std::string              task = "pusht";
+  std::string              config;  // --config FILE: EvalSettings as JSON
+  std::vector<std::string> sets;
+  EvalSettings             flags;   // the flags' values, used when given (`given`)
+  std::map<std::string, CLI::Option*> given;
+  std::string              out;
+  bool                     quiet = false;
+};
+
+// --config, then --set, then the flags given.
+EvalSettings resolve_settings(const EvalOptions& o) {
+  EvalSettings s = o.config.empty() ? EvalSettings{} : config::load<EvalSettings>(o.config, {});
+  s              = config::with_sets(s, o.sets);
+  auto flag      = [&](const char* name, auto& field, const auto& value) {
+    if (o.given.at(name)->count() > 0) field = value;
+  };
+  const auto& f = o.flags;
+  flag("--test-episodes", s.test_episodes, f.test_episodes);
+  flag("--test-start", s.test_start, f.test_start);
+  flag("--train-episodes", s.train_episodes, f.train_episodes);
+  flag("--train-start", s.train_start, f.train_start);
+  flag("--max-steps", s.max_steps, f.max_steps);
+  flag("--sampler", s.sampler, f.sampler);
+  flag("--inference-steps", s.inference_steps, f.inference_steps);
+  flag("--seed", s.seed, f.seed);
+  flag("--videos", s.videos, f.videos);
+  flag("--video-size", s.video_size, f.video_size);
+  return s;
+}
+
+void run_eval(const EvalOptions& opts) {
+  const EvalSettings o = resolve_settings(opts);
   runtime::PushTEvalConfig cfg;
-  for (int i = 0; i < o.n_test; ++i) cfg.test_seeds.push_back(o.test_start + static_cast<std::uint64_t>(i));
-  for (int i = 0; i < o.n_train; ++i) cfg.train_seeds.push_back(o.train_start + static_cast<std::uint64_t>(i));
+  for (int i = 0; i < o.test_episodes; ++i) cfg.test_seeds.push_back(o.test_start + static_cast<std::uint64_t>(i));
+  for (int i = 0; i < o.train_episodes; ++i) cfg.train_seeds.push_back(o.train_start + static_cast<std::uint64_t>(i));
   cfg.max_steps   = o.max_steps;
   cfg.sample_seed = o.seed;
   if (o.videos > 0) {
-    if (o.out.empty()) fail("--videos needs --out (videos go to <out>/videos/)");
-    if (o.videos > o.n_test) fail("--videos {} but only {} test episodes (--test-episodes)", o.videos, o.n_test);
+    if (opts.out.empty()) fail("--videos needs --out (videos go to <out>/videos/)");
+    if (o.videos > o.test_episodes) fail("--videos {} but only {} test episodes (--test-episodes)", o.videos, o.test_episodes);
     cfg.videos     = o.videos;
-    cfg.video_dir  = std::filesystem::path(o.out) / "videos";
+    cfg.video_dir  = std::filesystem::path(opts.out) / "videos";
     cfg.video_size = o.video_size;
   }
-  const int n     = o.n_test + o.n_train;
+  const int n     = o.test_episodes + o.train_episodes;
   if (n < 1) fail("--test-episodes plus --train-episodes must be at least 1");
-  runtime::PolicyRunner policy(o.checkpoint, n, runtime::max_threads());
+  runtime::PolicyRunner policy(opts.checkpoint, n, runtime::max_threads());
   if (!o.sampler.empty() || o.inference_steps > 0)
     policy.set_sampler(o.sampler.empty() ? policy.config().sampler : o.sampler,
                        o.inference_steps > 0 ? o.inference_steps : policy.config().num_inference_steps);
-  spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", o.checkpoint, policy.train_step(), n,
+  spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", opts.checkpoint, policy.train_step(), n,
                policy.config().sampler, policy.config().num_inference_steps);
   const auto r = runtime::evaluate_pusht(policy, cfg);
-  if (!o.quiet) {
+  if (!opts.quiet) {
     std::printf("%-8s %-6s %7s %9s %8s %6s\n", "seed", "split", "score", "coverage", "success", "steps");
     for (const auto& e : r.episodes)
       std::printf("%-8llu %-6s %7.3f %9.3f %8s %6d\n", static_cast<unsigned long long>(e.seed), e.test ? "test" : "train",
                   e.score, e.coverage, e.success ? "yes" : "no", e.steps);
   }
-  std::printf("test  mean score %.3f  success %.1f%% (%d episodes)\n", r.test_mean_score, 100 * r.test_success_rate, o.n_test);
-  std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.n_train);
+  std::printf("test  mean score %.3f  success %.1f%% (%d episodes)\n", r.test_mean_score, 100 * r.test_success_rate, o.test_episodes);
+  std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.train_episodes);
   std::printf("evaluation took %.1f s\n", r.seconds);
-  if (!o.out.empty()) {
-    std::filesystem::create_directories(o.out);
+  if (!opts.out.empty()) {
+    std::filesystem::create_directories(opts.out);
     auto j          = r.to_json();
-    j["checkpoint"] = o.checkpoint;
+    j["checkpoint"] = opts.checkpoint;
+    j["settings"]   = config::to_json(o);  // the resolved evaluation config
     j["train_step"] = policy.train_step();
     j["sampler"]    = policy.config().sampler;
     j["inference_steps"] = policy.config().num_inference_steps;
@@ -71,7 +125,7 @@ void run_eval(const EvalOptions& o) {
       j["videos"] = nlohmann::json::array();
       for (int v = 0; v < o.videos; ++v) j["videos"].push_back(fmt::format("videos/test_{}.mp4", cfg.test_seeds[static_cast<std::size_t>(v)]));
     }
-    write_file_atomically(std::filesystem::path(o.out) / "eval.json", j.dump(2) + "\n");
+    write_file_atomically(std::filesystem::path(opts.out) / "eval.json", j.dump(2) + "\n");
   }
 }
 
@@ -81,18 +135,28 @@ RunFn add_eval_command(CLI::App& root) {
   auto  opt = std::make_shared<EvalOptions>();
   auto* cmd = root.add_subcommand("eval", "Evaluate a policy checkpoint in batched rollouts (DP's PushT protocol)");
   cmd->add_option("--checkpoint", opt->checkpoint, "Training checkpoint (checkpoint.safetensors)")->required()->check(CLI::ExistingFile);
+  auto& f   = opt->flags;
+  auto  add = [&](const char* name, auto& field, const char* help) {
+    auto* o = cmd->add_option(name, field, help);
+    opt->given[name] = o;
+    return o;
+  };
   cmd->add_option("--task", opt->task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
-  cmd->add_option("--test-episodes", opt->n_test, "Test episodes (seeds from --test-start)")->check(CLI::Range(0, 100000))->capture_default_str();
-  cmd->add_option("--test-start", opt->test_start, "First test seed")->capture_default_str();
-  cmd->add_option("--train-episodes", opt->n_train, "Train-seed episodes (seeds from --train-start)")->check(CLI::Range(0, 100000))->capture_default_str();
-  cmd->add_option("--train-start", opt->train_start, "First train seed")->capture_default_str();
-  cmd->add_option("--max-steps", opt->max_steps, "Env steps per episode")->check(CLI::Range(1, 100000))->capture_default_str();
-  cmd->add_option("--sampler", opt->sampler, "Override the sampler")->check(CLI::IsMember({"ddpm", "ddim"}));
-  cmd->add_option("--inference-steps", opt->inference_steps, "Override the denoising steps")->check(CLI::Range(1, 1000));
-  cmd->add_option("--seed", opt->seed, "Seed of the sampling noise")->capture_default_str();
+  cmd->add_option("--config", opt->config, "Evaluation settings: a JSON file with any of the keys the flags below set "
+                  "(test_episodes, test_start, train_episodes, train_start, max_steps, sampler, inference_steps, seed, videos, "
+                  "video_size); flags given override it");
+  cmd->add_option("--set", opt->sets, "Override one setting, KEY=VALUE (e.g. max_steps=100); repeatable")->allow_extra_args(false);
+  add("--test-episodes", f.test_episodes, "Test episodes (seeds from --test-start)")->check(CLI::Range(0, 100000))->capture_default_str();
+  add("--test-start", f.test_start, "First test seed")->capture_default_str();
+  add("--train-episodes", f.train_episodes, "Train-seed episodes (seeds from --train-start)")->check(CLI::Range(0, 100000))->capture_default_str();
+  add("--train-start", f.train_start, "First train seed")->capture_default_str();
+  add("--max-steps", f.max_steps, "Env steps per episode")->check(CLI::Range(1, 100000))->capture_default_str();
+  add("--sampler", f.sampler, "Override the sampler")->check(CLI::IsMember({"ddpm", "ddim"}));
+  add("--inference-steps", f.inference_steps, "Override the denoising steps")->check(CLI::Range(1, 1000));
+  add("--seed", f.seed, "Seed of the sampling noise")->capture_default_str();
   cmd->add_option("--out", opt->out, "Directory for eval.json (and videos/)");
-  cmd->add_option("--videos", opt->videos, "Write H.264 videos of the first K test episodes to <out>/videos/test_<seed>.mp4")->check(CLI::Range(0, 100000));
-  cmd->add_option("--video-size", opt->video_size, "Video width and height (px; the 512 px human view resized)")->check(CLI::Range(16, 4096))->capture_default_str();
+  add("--videos", f.videos, "Write H.264 videos of the first K test episodes to <out>/videos/test_<seed>.mp4")->check(CLI::Range(0, 100000));
+  add("--video-size", f.video_size, "Video width and height (px; the 512 px human view resized)")->check(CLI::Range(16, 4096))->capture_default_str();
   cmd->add_flag("--quiet", opt->quiet, "Print only the summary");
   return [opt] { run_eval(*opt); };
 }

@@ -80,7 +80,9 @@ RunFn add_study_command(CLI::App& root) {
   cmd->add_option("--regimes", opt->regimes, "Comma-separated regimes (state, image, privileged)")->capture_default_str();
   cmd->add_option("--demos", opt->demos, "Comma-separated demonstration counts (first N demos)")->capture_default_str();
   cmd->add_option("--seeds", opt->seeds, "Comma-separated training seeds")->capture_default_str();
-  cmd->add_option("--config", c.config, "Preset (cpu, paper) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--config", c.config, "Preset (cpu, paper, or a full name under configs/pusht/) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--set", c.sets, "Override one config value, KEY.PATH=VALUE (JSON, else a string), e.g. policy.sampler=ddim; repeatable "
+                  "(the --eval-* settings replace train.eval)")->allow_extra_args(false);
   cmd->add_option("--steps", c.steps, "Optimizer steps per run (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--batch", c.batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
   cmd->add_option("--warmup-steps", c.warmup_steps, "LR warm-up steps (overrides the config; scale it with --steps)")

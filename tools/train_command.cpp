@@ -4,6 +4,8 @@
 #include <spdlog/spdlog.h>
 
 #include <cstdio>
+#include <optional>
+#include <vector>
 
 #include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
@@ -19,39 +21,36 @@ struct TrainOptions {
   std::string   task   = "pusht";
   std::string   regime = "state";
   std::string   config = "cpu";
+  std::vector<std::string> sets;  // --set key.path=value, applied to the resolved config
   std::string   backbone;  // empty: the config's (presets: unet)
   std::string   dataset;
   std::string   subset;
   std::int64_t  demos = 0;
-  std::uint64_t seed  = 42;
-  std::int64_t  steps = 0;
-  int           batch = 0;
-  std::int64_t  warmup_steps = -1;  // -1 = the config's
-  std::int64_t  checkpoint_every = 0;
   std::string   out;
   bool          resume = false;
   std::string   normalize_on = "all";
-  // Periodic evaluation (runtime/train/periodic_eval.h); -1 = keep the config's value.
-  std::int64_t  eval_every = -1;
-  int           eval_test = -1, eval_train = -1, eval_max_steps = -1, eval_inference_steps = -1;
-  std::string   eval_sampler;
+  // Overrides of the config's train section, applied when the flag is given (after --set).
+  std::optional<std::uint64_t> seed;
+  std::optional<std::int64_t>  steps, warmup_steps, checkpoint_every, eval_every;
+  std::optional<int>           batch, eval_test, eval_train, eval_max_steps, eval_inference_steps;
+  std::optional<std::string>   eval_sampler;
 };
 
 void run_train(const TrainOptions& o) {
   if (o.task != "pusht") fail("--task: only \"pusht\" can be trained so far, got \"{}\"", o.task);
-  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone);
+  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone, o.sets);
   if (policy.regime != o.regime) fail("--regime {} but the config's policy regime is {}", o.regime, policy.regime);
-  train.seed = o.seed;
-  if (o.steps > 0) train.steps = o.steps;
-  if (o.batch > 0) train.batch_size = o.batch;
-  if (o.warmup_steps >= 0) train.warmup_steps = o.warmup_steps;
-  if (o.checkpoint_every > 0) train.checkpoint_every = o.checkpoint_every;
-  if (o.eval_every >= 0) train.eval.every = o.eval_every;
-  if (o.eval_test >= 0) train.eval.test_episodes = o.eval_test;
-  if (o.eval_train >= 0) train.eval.train_episodes = o.eval_train;
-  if (o.eval_max_steps > 0) train.eval.max_steps = o.eval_max_steps;
-  if (!o.eval_sampler.empty()) train.eval.sampler = o.eval_sampler;
-  if (o.eval_inference_steps > 0) train.eval.inference_steps = o.eval_inference_steps;
+  if (o.seed) train.seed = *o.seed;
+  if (o.steps) train.steps = *o.steps;
+  if (o.batch) train.batch_size = *o.batch;
+  if (o.warmup_steps) train.warmup_steps = *o.warmup_steps;
+  if (o.checkpoint_every) train.checkpoint_every = *o.checkpoint_every;
+  if (o.eval_every) train.eval.every = *o.eval_every;
+  if (o.eval_test) train.eval.test_episodes = *o.eval_test;
+  if (o.eval_train) train.eval.train_episodes = *o.eval_train;
+  if (o.eval_max_steps) train.eval.max_steps = *o.eval_max_steps;
+  if (o.eval_sampler) train.eval.sampler = *o.eval_sampler;
+  if (o.eval_inference_steps) train.eval.inference_steps = *o.eval_inference_steps;
   train.eval = runtime::PeriodicEvalConfig::from_json(train.eval.to_json(), "--eval-* flags");
 
   const auto reader = envs::DatasetReader::open(o.dataset);
@@ -87,11 +86,15 @@ RunFn add_train_command(CLI::App& root) {
   cmd->add_option("--regime", opt->regime, "Observation regime")->check(CLI::IsMember({"state", "image", "privileged"}))->capture_default_str();
   cmd->add_option("--backbone", opt->backbone, "Denoiser: unet or transformer (default: the config's; presets: unet)")
       ->check(CLI::IsMember({"unet", "transformer"}));
-  cmd->add_option("--config", opt->config, "Preset (cpu, paper) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--config", opt->config,
+                  "Preset (cpu, paper: configs/pusht/<regime>_<backbone>_<name>.json; or a full preset name) or a JSON "
+                  "file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--set", opt->sets, "Override one config value, KEY.PATH=VALUE (JSON, else a string), e.g. train.steps=3; repeatable")
+      ->allow_extra_args(false);
   cmd->add_option("--dataset", opt->dataset, "loom HDF5 dataset (from `loom import`)")->required()->check(CLI::ExistingFile);
   auto* demos = cmd->add_option("--demos", opt->demos, "Train on the first N demonstrations")->check(CLI::Range(1, 1000000));
   cmd->add_option("--subset", opt->subset, "Train on a named subset (/mask/<name>, e.g. train)")->excludes(demos);
-  cmd->add_option("--seed", opt->seed, "Seed of initialization, shuffling and noise")->capture_default_str();
+  cmd->add_option("--seed", opt->seed, "Seed of initialization, shuffling and noise (default: the config's; presets: 42)");
   cmd->add_option("--steps", opt->steps, "Optimizer steps (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--batch", opt->batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
   cmd->add_option("--warmup-steps", opt->warmup_steps, "LR warm-up steps (overrides the config; scale it with --steps)")

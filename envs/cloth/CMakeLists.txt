@@ -10,6 +10,7 @@ add_library(loom_cloth STATIC
   cloth_variations.cpp
   cloth_expert.cpp
   cloth_render.cpp
+  cloth_config.cpp
 )
 target_link_libraries(loom_cloth
   PUBLIC loom_common Eigen3::Eigen

@@ -1,6 +1,8 @@
 // ClothFold benchmark and stress program (not a test): env steps/s on one core, the share of
 // wall time inside SUNDIALS' CVode(), solver work per step, failures by reason.
-//   loom_cloth_bench [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
+//   loom_cloth_bench [--config FILE|PRESET] [--set key.path=value ...]   (the ClothFold config loom env clothfold
+//                    and loom demos take, envs/cloth/cloth_config.h; the flags below override it)
+//                    [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
 //                    [--expert gentle|dmfd]   (the scripted expert's named config, cloth_expert.h)
 //                    [--lift-speed V] [--carry-speed V] [--stale-targets 0|1]   (override its fields)
 //                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
@@ -24,6 +26,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 
@@ -31,17 +34,19 @@ using namespace loom::envs;
 using namespace loom::envs::cloth;
 
 int main(int argc, char** argv) {
-  std::string resolution = "cpu", policy = "random", precond = "line", expert_name = "gentle";
+  std::string resolution = "cpu", policy = "random", precond, expert_name = "gentle", config;
+  std::vector<std::string> sets;  // --set, repeatable
+  bool        expert_given = false;
   int         episodes = 2, steps = 100;
   std::uint64_t seed = 1;
   double rtol = -1, atolx = -1, atolv = -1;
   int    maxord = -1, substeps = -1, lsetup = -1;
-  std::string method = "bdf";
+  std::string method;  // empty: the config's
   double friction = -1, self_friction = -1, self_feps = -1, nlcoef = -1, smooth = -1, feps = -1;
   double dgmax = -1;
   int    reuse = -1, first = 0;
   double stick = -1, stretch = -1, shear = -1;
-  int    frame_stops = 0, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
+  int    frame_stops = -1, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
   int newton = -1, linearized = -1, trace = 0;
   double lift_speed = -1, carry_speed = -1, lift_inward = -1;  // override the named expert's
   int    stale_targets = -1;
@@ -51,7 +56,9 @@ int main(int argc, char** argv) {
     else if (k == "--episodes") episodes = std::atoi(v.c_str());
     else if (k == "--steps") steps = std::atoi(v.c_str());
     else if (k == "--policy") policy = v;
-    else if (k == "--expert") expert_name = v;
+    else if (k == "--expert") expert_name = v, expert_given = true;
+    else if (k == "--config") config = v;
+    else if (k == "--set") sets.push_back(v);
     else if (k == "--lift-speed") lift_speed = std::atof(v.c_str());
     else if (k == "--carry-speed") carry_speed = std::atof(v.c_str());
     else if (k == "--lift-inward") lift_inward = std::atof(v.c_str());
@@ -95,15 +102,17 @@ int main(int argc, char** argv) {
     return 2;
   }
   try {
-    ClothFoldConfig cfg = ClothFoldConfig::named(resolution);
-    cfg.integrator.precond = precond == "jacobi" ? Preconditioner::block_jacobi
-                             : precond == "ldlt" ? Preconditioner::sparse_ldlt
-                                                 : Preconditioner::line_cholesky;
+    const ClothRunConfig run = resolve_cloth_config(config, resolution, expert_given ? expert_name : "", sets);
+    ClothFoldConfig      cfg = run.env;
+    if (!precond.empty())
+      cfg.integrator.precond = precond == "jacobi" ? Preconditioner::block_jacobi
+                               : precond == "ldlt" ? Preconditioner::sparse_ldlt
+                                                   : Preconditioner::line_cholesky;
     if (rtol > 0) cfg.integrator.rtol = rtol;
     if (atolx > 0) cfg.integrator.atol_x = atolx;
     if (atolv > 0) cfg.integrator.atol_v = atolv;
     if (maxord > 0) cfg.integrator.max_order = maxord;
-    cfg.integrator.method = method == "bdf" ? Method::cvode_bdf : Method::arkode_euler;
+    if (!method.empty()) cfg.integrator.method = method == "bdf" ? Method::cvode_bdf : Method::arkode_euler;
     if (substeps > 0) cfg.integrator.substeps = substeps;
     if (lsetup > 0) cfg.integrator.lsetup_every = lsetup;
     if (friction >= 0) cfg.physics.ground_friction = cfg.physics.self_friction = friction;
@@ -117,7 +126,7 @@ int main(int argc, char** argv) {
     if (self_friction >= 0) cfg.physics.self_friction = self_friction;
     if (self_feps > 0) cfg.physics.self_friction_vel_eps = self_feps;
     if (shear > 0) cfg.physics.shear_k = shear;
-    cfg.frame_stops = frame_stops != 0;
+    if (frame_stops >= 0) cfg.frame_stops = frame_stops != 0;
     if (krylov >= 0) cfg.integrator.krylov = krylov != 0;
     if (fast_vectors >= 0) cfg.integrator.fast_vectors = fast_vectors != 0;
     if (line_max_side > 0) cfg.integrator.line_max_side = line_max_side;
@@ -130,7 +139,7 @@ int main(int argc, char** argv) {
     std::mt19937_64  rng(seed);
     std::uniform_real_distribution<float> u(-1.0f, 1.0f);
     std::vector<float> a(8);
-    ClothExpertConfig ecfg = ClothExpertConfig::named(expert_name);
+    ClothExpertConfig ecfg = run.expert;
     if (lift_speed > 0) ecfg.lift_speed = lift_speed;
     if (carry_speed > 0) ecfg.carry_speed = carry_speed;
     if (lift_inward >= 0) ecfg.lift_inward = lift_inward;

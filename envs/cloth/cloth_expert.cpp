@@ -5,6 +5,8 @@
 #include <utility>
 
 #include "common/error.h"
+#include "common/presets.h"
+#include "envs/cloth/cloth_config.h"
 
 namespace loom::envs::cloth {
 
@@ -20,9 +22,8 @@ Vec3 unit(const Vec3& d) { return d / (d.norm() + 1e-8); }
 }  // namespace
 
 ClothExpertConfig ClothExpertConfig::named(const std::string& name) {
-  if (name == "gentle") return gentle();
-  if (name == "dmfd") return dmfd();
-  fail("unknown ClothFold expert '{}': expected 'gentle' or 'dmfd'", name);
+  if (name != "gentle" && name != "dmfd") fail("unknown ClothFold expert '{}': expected 'gentle' or 'dmfd'", name);
+  return config::load<ClothExpertConfig>("clothfold/expert/" + name, {});  // configs/clothfold/expert/<name>.json
 }
 
 ClothFoldExpert::ClothFoldExpert(ClothExpertConfig cfg) : cfg_(std::move(cfg)) {

@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "common/error.h"
+#include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_variations.h"
 
 namespace loom::envs::cloth {
@@ -35,19 +36,13 @@ const char* failure_name(Failure f) {
   return "?";
 }
 
-ClothFoldConfig ClothFoldConfig::cpu() { return {}; }
+ClothFoldConfig ClothFoldConfig::cpu() { return named("cpu"); }
 
-ClothFoldConfig ClothFoldConfig::softgym() {
-  ClothFoldConfig c;
-  c.resolution = "softgym";
-  c.spacing    = 0.00625;
-  return c;
-}
+ClothFoldConfig ClothFoldConfig::softgym() { return named("softgym"); }
 
 ClothFoldConfig ClothFoldConfig::named(const std::string& name) {
-  if (name == "cpu") return cpu();
-  if (name == "softgym") return softgym();
-  fail("unknown ClothFold resolution '{}': expected 'cpu' or 'softgym'", name);
+  if (name != "cpu" && name != "softgym") fail("unknown ClothFold resolution '{}': expected 'cpu' or 'softgym'", name);
+  return load_cloth_config("clothfold/" + name).env;  // configs/clothfold/<name>.json
 }
 
 int ClothFoldConfig::side_count(int n_sg) const {

@@ -27,6 +27,7 @@
 
 #include <string>
 
+#include "common/config.h"
 #include "graph/graph.h"
 #include "graph/scope.h"
 #include "models/cond_unet1d.h"
@@ -102,12 +103,22 @@ struct PolicyConfig {
   static PolicyConfig from_json(const nlohmann::json& j, const std::string& what);
 };
 
+// The field tables JSON read/write come from (common/config.h); key names are DP's.
+const config::Table<ImageEncoderConfig>&        config_table(const ImageEncoderConfig*);
+const config::Table<ModalityConfig>&            config_table(const ModalityConfig*);
+const config::Table<FusionConfig>&              config_table(const FusionConfig*);
+const config::Table<CondUnet1dConfig>&          config_table(const CondUnet1dConfig*);
+const config::Table<TransformerBackboneConfig>& config_table(const TransformerBackboneConfig*);
+const config::Table<NoiseSchedulerConfig>&      config_table(const NoiseSchedulerConfig*);
+const config::Table<PolicyConfig>&              config_table(const PolicyConfig*);
+
 // Named presets: "paper" (DP's low-dim PushT U-Net: 256/512/1024, step embedding 256) and "cpu"
 // (64/128/256, embedding 128: the PyTorch peer's small U-Net, sized for a 2-core machine). With
 // backbone "transformer": "paper" is pusht.md 3.5 exactly for state (8,965,122 denoiser
 // parameters) and DP's generic hybrid-image transformer for image/privileged (attention dropout
 // 0.3; horizon and crop stay PushT's 16 and 84); "cpu" is 4 layers of width 128 (a deviation,
-// sized for a 2-core machine; heads and dropout as "paper").
+// sized for a 2-core machine; heads and dropout as "paper"). The files configs/pusht/<regime>_<backbone>_<name>.json
+// hold them (this returns their policy section).
 PolicyConfig policy_preset(const std::string& name, const std::string& regime, const std::string& backbone = "unet");
 
 // The denoiser's graph at a fixed batch: eps_hat = backbone(noisy [B, Tp, A], t [B], cond [B, D]),

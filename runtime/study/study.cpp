@@ -28,14 +28,14 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   const auto reader  = envs::DatasetReader::open(cfg.dataset);
   fs::create_directories(cfg.out);
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
-                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"steps", cfg.steps},
+                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", cfg.steps},
                           {"batch", cfg.batch}, {"warmup_steps", cfg.warmup_steps}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
   write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
 
   std::vector<StudyRunStatus> status;
   const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
   for (const auto& regime : cfg.regimes) {
-    auto [policy, train] = resolve_train_config(cfg.config, regime);
+    auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets);
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
     if (cfg.steps > 0) train.steps = cfg.steps;
     if (cfg.batch > 0) train.batch_size = cfg.batch;

@@ -22,6 +22,7 @@ struct StudyConfig {
   std::vector<std::int64_t>  demos   = {10, 25, 50, 90, 206};  // first-N demonstration counts
   std::vector<std::uint64_t> seeds   = {0, 1, 2};
   std::string                config  = "cpu";  // preset or JSON file (runtime/train/run_config.h)
+  std::vector<std::string>   sets;             // --set assignments on it (each run's config.json has the result)
   std::int64_t               steps   = 0;      // optimizer steps per run (0 = the config's)
   int                        batch   = 0;      // 0 = the config's
   std::int64_t               warmup_steps = -1;  // LR warm-up steps (-1 = the config's)

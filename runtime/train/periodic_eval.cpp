@@ -13,37 +13,31 @@ namespace loom::runtime {
 
 namespace fs = std::filesystem;
 
-nlohmann::json PeriodicEvalConfig::to_json() const {
-  return {{"every", every},         {"test_episodes", test_episodes}, {"train_episodes", train_episodes},
-          {"max_steps", max_steps}, {"sampler", sampler},             {"inference_steps", inference_steps},
-          {"sample_seed", sample_seed}};
+const config::Table<PeriodicEvalConfig>& config_table(const PeriodicEvalConfig*) {
+  using C = PeriodicEvalConfig;
+  return config::make_table<C>([](config::Table<C>& t) {
+    t.field("every", &C::every, "optimizer steps between evaluations; 0 = off")
+        .check([](std::int64_t v) { return v >= 0; }, ">= 0 (0 = off)");
+    t.field("test_episodes", &C::test_episodes, "test seeds 100000, 100001, ...");
+    t.field("train_episodes", &C::train_episodes, "train seeds 0, 1, ...");
+    t.field("max_steps", &C::max_steps, "env steps per episode").check([](int v) { return v >= 1; }, ">= 1");
+    t.field("sampler", &C::sampler, "\"\" (the policy's) | ddpm | ddim")
+        .check([](const std::string& s) { return s.empty() || s == "ddpm" || s == "ddim"; },
+               "\"\" (the policy's), \"ddpm\" or \"ddim\"");
+    t.field("inference_steps", &C::inference_steps, "denoising steps; 0 = the policy's")
+        .check([](int v) { return v >= 0; }, ">= 0 (0 = the policy's)");
+    t.field("sample_seed", &C::sample_seed, "seed of the evaluation's sampling noise");
+    t.check([](const C& c, const std::string& sec) {
+      if (c.test_episodes < 0 || c.train_episodes < 0 || c.test_episodes + c.train_episodes < 1)
+        fail("{}: 'test_episodes' and 'train_episodes' must be >= 0 with at least one episode", sec);
+    });
+  });
 }
 
+nlohmann::json PeriodicEvalConfig::to_json() const { return config::to_json(*this); }
+
 PeriodicEvalConfig PeriodicEvalConfig::from_json(const nlohmann::json& j, const std::string& what) {
-  PeriodicEvalConfig c;
-  if (!j.is_object()) fail("{}: eval config must be a JSON object", what);
-  for (const auto& [k, v] : j.items()) {
-    try {
-      if (k == "every") c.every = v.get<std::int64_t>();
-      else if (k == "test_episodes") c.test_episodes = v.get<int>();
-      else if (k == "train_episodes") c.train_episodes = v.get<int>();
-      else if (k == "max_steps") c.max_steps = v.get<int>();
-      else if (k == "sampler") c.sampler = v.get<std::string>();
-      else if (k == "inference_steps") c.inference_steps = v.get<int>();
-      else if (k == "sample_seed") c.sample_seed = v.get<std::uint64_t>();
-      else fail("{}: unknown field '{}'", what, k);
-    } catch (const nlohmann::json::exception&) {
-      fail("{}: field '{}' has the wrong type ({})", what, k, v.dump());
-    }
-  }
-  if (c.every < 0) fail("{}: field 'every' must be >= 0 (0 = off)", what);
-  if (c.test_episodes < 0 || c.train_episodes < 0 || c.test_episodes + c.train_episodes < 1)
-    fail("{}: 'test_episodes' and 'train_episodes' must be >= 0 with at least one episode", what);
-  if (c.max_steps < 1) fail("{}: field 'max_steps' must be >= 1", what);
-  if (!c.sampler.empty() && c.sampler != "ddpm" && c.sampler != "ddim")
-    fail("{}: field 'sampler' must be \"\" (the policy's), \"ddpm\" or \"ddim\", got \"{}\"", what, c.sampler);
-  if (c.inference_steps < 0) fail("{}: field 'inference_steps' must be >= 0 (0 = the policy's)", what);
-  return c;
+  return config::from_json<PeriodicEvalConfig>(j, what);
 }
 
 PushTEvalResult evaluate_checkpoint_episodes(const fs::path& checkpoint, const PeriodicEvalConfig& cfg, int threads) {

@@ -17,6 +17,8 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "common/config.h"
+
 namespace loom::runtime {
 
 struct PeriodicEvalConfig {
@@ -33,6 +35,8 @@ struct PeriodicEvalConfig {
   nlohmann::json            to_json() const;
   static PeriodicEvalConfig from_json(const nlohmann::json& j, const std::string& what);
 };
+
+const config::Table<PeriodicEvalConfig>& config_table(const PeriodicEvalConfig*);
 
 struct PushTEvalResult;
 

@@ -1,53 +1,51 @@
 #include "runtime/train/run_config.h"
 
-#include <fstream>
+#include <fmt/ranges.h>
+
+#include <filesystem>
 
 #include "common/error.h"
+#include "common/presets.h"
 #include "envs/dataset/hdf5_dataset.h"
 
 namespace loom::runtime {
 
+const config::Table<TrainRunConfig>& config_table(const TrainRunConfig*) {
+  using C = TrainRunConfig;
+  return config::make_table<C>([](config::Table<C>& t) {
+    t.field("policy", &C::policy, "the diffusion policy (models/policy/diffusion_policy.h)");
+    t.field("train", &C::train, "the optimizer, schedule and checkpoints (runtime/train/train_config.h)");
+  });
+}
+
+std::string train_preset_name(const std::string& config, const std::string& regime, const std::string& backbone) {
+  if (const auto full = config::preset_name("", config); full && full->rfind("pusht/", 0) == 0) return *full;
+  if (config != "cpu" && config != "paper") return "";
+  return fmt::format("pusht/{}_{}_{}", regime, backbone.empty() ? "unet" : backbone, config);
+}
+
 std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime,
-                                                                  const std::string& backbone) {
-  if (config == "paper" || config == "cpu") {
-    auto        policy = models::policy_preset(config, regime, backbone.empty() ? "unet" : backbone);
-    TrainConfig train;
-    if (config == "paper") {
-      train.batch_size = 256;  // DP low-dim: batch 256, 5000 epochs of the 90-demo split (~210k steps)
-      train.steps      = 210000;
-    } else {
-      train.batch_size = 64;  // cpu: fits a 2-core machine (see docs/results.md)
-      train.steps      = 20000;
-    }
-    if (policy.backbone == "transformer") {
-      // pusht.md 3.5 (state) / DP's hybrid transformer workspace (image: transformer wd 1e-3,
-      // encoder 1e-6, batch 64); the state paper run is 8000 epochs of ~42 steps.
-      train.beta1        = 0.9;
-      train.beta2        = 0.95;
-      train.warmup_steps = 1000;
-      train.weight_decay = regime == "state" ? 0.1 : 1e-3;
-      train.obs_encoder_weight_decay = 1e-6;
-      if (config == "paper") {
-        train.batch_size = regime == "state" ? 256 : 64;
-        train.steps      = regime == "state" ? 336000 : 512400;  // image: 3050 epochs of 168 steps
-      }
-    }
-    return {policy, train};
-  }
-  std::ifstream in(config);
-  if (!in) fail("--config: '{}' is neither a preset (cpu, paper) nor a readable JSON file", config);
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(in);
-  } catch (const nlohmann::json::exception& e) {
-    fail("--config {}: not valid JSON ({})", config, e.what());
-  }
-  if (!j.contains("policy")) fail("--config {}: missing field 'policy'", config);
-  auto policy = models::PolicyConfig::from_json(j["policy"], config + ": policy");
-  if (!backbone.empty() && backbone != policy.backbone)
+                                                                  const std::string& backbone,
+                                                                  const std::vector<std::string>& sets) {
+  const std::string preset = train_preset_name(config, regime, backbone);
+  if (!preset.empty() && !config::embedded_configs().count(preset))
+    fail("--config {}: no preset {} (regime \"{}\", backbone \"{}\"; presets: {})", config, preset, regime, backbone,
+         fmt::join(config::preset_names("pusht"), ", "));
+  if (preset.empty() && !std::filesystem::is_regular_file(config))
+    fail("--config: '{}' is neither a preset (cpu, paper, pusht/<regime>_<backbone>_<cpu|paper>) nor a readable JSON file",
+         config);
+  const std::string source = preset.empty() ? config : "preset " + preset;
+  auto              j      = config::load_json(preset.empty() ? config : preset);
+  if (!j.is_object() || !j.contains("policy")) fail("--config {}: missing field 'policy'", source);
+  // A run's config.json is a config too: its record of the data (normalizer, sizes) is not read.
+  for (const char* record : {"normalizer", "windows", "episodes", "parameters"}) j.erase(record);
+  TrainRunConfig c;
+  config::read_into(j, c, source + ":");
+  if (!backbone.empty() && backbone != c.policy.backbone)
     fail("--backbone {} but the config {} has backbone \"{}\" (edit its policy.backbone, or drop --backbone)", backbone,
-         config, policy.backbone);
-  return {policy, TrainConfig::from_json(j.value("train", nlohmann::json::object()), config + ": train")};
+         config, c.policy.backbone);
+  c = config::with_sets(c, sets);
+  return {c.policy, c.train};
 }
 
 TrainingData load_training_data(const std::filesystem::path& dataset, const std::vector<std::string>& demos,

@@ -21,49 +21,6 @@ namespace loom::runtime {
 
 namespace fs = std::filesystem;
 
-nlohmann::json TrainConfig::to_json() const {
-  return {{"batch_size", batch_size},     {"steps", steps},
-          {"lr", lr},                     {"beta1", beta1},
-          {"beta2", beta2},               {"weight_decay", weight_decay},
-          {"obs_encoder_weight_decay", obs_encoder_weight_decay},
-          {"warmup_steps", warmup_steps}, {"ema", ema},
-          {"checkpoint_every", checkpoint_every}, {"log_every", log_every},
-          {"seed", seed}, {"eval", eval.to_json()}};
-}
-
-TrainConfig TrainConfig::from_json(const nlohmann::json& j, const std::string& what) {
-  TrainConfig c;
-  if (!j.is_object()) fail("{}: train config must be a JSON object", what);
-  for (const auto& [k, v] : j.items()) {
-    try {
-      if (k == "batch_size") c.batch_size = v.get<int>();
-      else if (k == "steps") c.steps = v.get<std::int64_t>();
-      else if (k == "lr") c.lr = v.get<double>();
-      else if (k == "beta1") c.beta1 = v.get<double>();
-      else if (k == "beta2") c.beta2 = v.get<double>();
-      else if (k == "weight_decay") c.weight_decay = v.get<double>();
-      else if (k == "obs_encoder_weight_decay") c.obs_encoder_weight_decay = v.get<double>();
-      else if (k == "warmup_steps") c.warmup_steps = v.get<std::int64_t>();
-      else if (k == "ema") c.ema = v.get<bool>();
-      else if (k == "checkpoint_every") c.checkpoint_every = v.get<std::int64_t>();
-      else if (k == "log_every") c.log_every = v.get<std::int64_t>();
-      else if (k == "seed") c.seed = v.get<std::uint64_t>();
-      else if (k == "eval") c.eval = PeriodicEvalConfig::from_json(v, what + ".eval");
-      else fail("{}: unknown field '{}'", what, k);
-    } catch (const nlohmann::json::exception&) {
-      fail("{}: field '{}' has the wrong type ({})", what, k, v.dump());
-    }
-  }
-  if (c.batch_size < 1) fail("{}: field 'batch_size' must be >= 1", what);
-  if (c.steps < 1) fail("{}: field 'steps' must be >= 1", what);
-  if (!(c.lr > 0)) fail("{}: field 'lr' must be > 0", what);
-  if (!(c.weight_decay >= 0) || !(c.obs_encoder_weight_decay >= 0))
-    fail("{}: fields 'weight_decay' and 'obs_encoder_weight_decay' must be >= 0", what);
-  if (c.warmup_steps < 0) fail("{}: field 'warmup_steps' must be >= 0", what);
-  if (c.checkpoint_every < 1 || c.log_every < 1) fail("{}: 'checkpoint_every' and 'log_every' must be >= 1", what);
-  return c;
-}
-
 TrainingData pusht_training_data(const envs::Dataset& ds, bool images) {
   TrainingData d;
   d.obs_dim      = 20;

@@ -21,28 +21,9 @@
 #include "models/policy/diffusion_policy.h"
 #include "runtime/obs_feed.h"
 #include "runtime/train/periodic_eval.h"
+#include "runtime/train/train_config.h"
 
 namespace loom::runtime {
-
-struct TrainConfig {
-  int           batch_size       = 256;      // DP low-dim: 256
-  std::int64_t  steps            = 10000;    // optimizer steps
-  double        lr               = 1e-4;
-  double        beta1            = 0.95;
-  double        beta2            = 0.999;
-  double        weight_decay     = 1e-6;     // unet: every parameter; transformer: its Linear/attention weights
-  double        obs_encoder_weight_decay = 1e-6;  // transformer backbone: the observation encoder's (DP hybrid)
-  std::int64_t  warmup_steps     = 500;
-  bool          ema              = true;
-  std::int64_t  checkpoint_every = 1000;     // steps; the last step always checkpoints
-  std::int64_t  log_every        = 50;       // steps between metrics lines
-  std::uint64_t seed             = 42;
-  int           threads          = 0;        // 0 = all cores
-  PeriodicEvalConfig eval;                   // evaluation during training (off by default)
-
-  nlohmann::json     to_json() const;
-  static TrainConfig from_json(const nlohmann::json& j, const std::string& what);
-};
 
 // Normalizers of the policy's vector fields (limits, DP's default), saved in the checkpoint
 // config: "obs" is the low-dim state (keypoints + agent), "agent_pos" the image policies' agent
