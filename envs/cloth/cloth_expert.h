@@ -40,9 +40,11 @@ struct ClothExpertConfig {
   // (the lift then aims there, in 3-D); 0 = DMfD's straight-up lift.
   double      lift_inward = 0.0;
 
-  static ClothExpertConfig gentle() { return {}; }
-  static ClothExpertConfig dmfd() { return {.name = "dmfd", .lift_speed = 1.0}; }  // the reference expert
-  static ClothExpertConfig named(const std::string& name);  // "gentle" or "dmfd" (loom::Error otherwise)
+  // The presets configs/clothfold/expert/<name>.json: "gentle" (the defaults) or "dmfd" (the
+  // reference expert, lift_speed 1); loom::Error for another name.
+  static ClothExpertConfig named(const std::string& name);
+  static ClothExpertConfig gentle() { return named("gentle"); }
+  static ClothExpertConfig dmfd() { return named("dmfd"); }
 };
 
 class ClothFoldExpert {
