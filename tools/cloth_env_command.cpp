@@ -154,7 +154,9 @@ void run_cloth(const ClothOptions& o) {
     ep.arrays["obs/particles"]       = envs::Array::f32({T1, static_cast<std::int64_t>(dimx0) * dimy0, 3}, dump_pos);
     const std::string args = fmt::format(R"({{"resolution":"{}","seed":{},"dimx":{},"dimy":{},"spacing":{}}})", cfg.resolution, o.seed,
                                          dimx0, dimy0, cfg.spacing);
-    envs::write_dataset(o.dump, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = R"({"tool":"loom env clothfold --dump"})"},
+    // the resolved config the episode ran with
+    const std::string source = nlohmann::json{{"tool", "loom env clothfold --dump"}, {"config", config::to_json(run)}}.dump();
+    envs::write_dataset(o.dump, envs::DatasetInfo{.task = "clothfold", .env_args = args, .source = source},
                         {}, [&](envs::DatasetWriter& w) { w.add_demo(ep); });
   }
   if (video) video->finish();

@@ -7,6 +7,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "envs/dataset/hdf5_dataset.h"
 #include "tests/test_util.h"
 #include "tests/tools/train_cli_util.h"
 
@@ -66,6 +67,19 @@ TEST(ConfigCli, UnknownSetKeyIsAOneLineError) {
                            (test::scratch_dir() / "c.csv").string()});
   EXPECT_NE(e.exit_code, 0);
   EXPECT_NE(e.err.find("unknown key 'env.physics.bend'"), std::string::npos) << e.err;
+}
+
+TEST(ConfigCli, DemosRecordTheResolvedClothConfig) {
+  const fs::path out = test::scratch_dir() / "demos.h5";
+  const auto     r   = run_loom({"demos", "--task", "clothfold", "--config", "cpu", "--set", "env.physics.bend_k=0.2", "--set",
+                                 "expert.lift_speed=1", "--episodes", "1", "--variations", "2", "--horizon", "2", "--out",
+                                 out.string()});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto src = nlohmann::json::parse(envs::DatasetReader::open(out).info().source);
+  EXPECT_EQ(src["config"]["env"]["physics"]["bend_k"], 0.2);
+  EXPECT_EQ(src["config"]["env"]["horizon"], 2);  // as used (--horizon)
+  EXPECT_EQ(src["config"]["expert"]["lift_speed"], 1.0);
+  EXPECT_EQ(src["lift_speed"], 1.0);
 }
 
 }  // namespace
