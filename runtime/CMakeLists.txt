@@ -14,7 +14,7 @@ target_link_libraries(loom_runtime_task PUBLIC loom_runtime_data PRIVATE loom_wa
 add_library(loom_runtime_eval STATIC eval/policy_runner.cpp eval/rollout.cpp)
 target_link_libraries(loom_runtime_eval PUBLIC loom_runtime_task PRIVATE loom_warnings)
 
-add_library(loom_runtime_train STATIC train/train_step.cpp train/run_dir.cpp train/training_data.cpp
+add_library(loom_runtime_train STATIC train/train_config.cpp train/train_step.cpp train/run_dir.cpp train/training_data.cpp
   train/periodic_eval.cpp train/trainer.cpp train/run_config.cpp)
 target_link_libraries(loom_runtime_train PUBLIC loom_runtime_eval PRIVATE loom_warnings)
 
