@@ -3,7 +3,7 @@
 #include <cstdlib>
 #include <cstring>
 
-#include "graph/rng.h"
+#include "common/rng.h"
 
 namespace loom::graph {
 

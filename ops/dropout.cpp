@@ -1,17 +1,12 @@
 #include "ops/dropout.h"
 
+#include "common/rng.h"
 #include "ops/kernel.h"
 #include "ops/op_table.h"
 
 namespace loom::ops {
 
 namespace {
-
-std::uint64_t mix(std::uint64_t z) {  // SplitMix64 finaliser, as graph/rng.h
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-  return z ^ (z >> 31);
-}
 
 // y[i] = x[i] * factor(i) for i in [lo, hi)
 template <typename Range>
@@ -56,7 +51,7 @@ Tensor record(Tensor x, Tensor seed, const DropoutAttrs& a, const char* op) {
 }  // namespace
 
 bool dropout_keep(std::uint64_t seed, std::uint64_t salt, std::uint64_t index, float p) {
-  const std::uint64_t h = mix(mix(seed ^ mix(salt + 0x9e3779b97f4a7c15ull)) + index * 0x9e3779b97f4a7c15ull);
+  const std::uint64_t h = mix64(mix64(seed ^ splitmix64(salt)) + index * kGoldenGamma);
   return static_cast<float>(h >> 40) * 0x1.0p-24f >= p;
 }
 

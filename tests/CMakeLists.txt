@@ -18,7 +18,7 @@ target_link_libraries(loom_test_util PUBLIC loom_common GTest::gtest PRIVATE loo
 add_dependencies(loom_test_util loom)
 
 # One line per test binary; keep them grouped by folder.
-loom_add_test(common_test SOURCES common/shared_data_test.cpp common/atomic_file_test.cpp
+loom_add_test(common_test SOURCES common/shared_data_test.cpp common/atomic_file_test.cpp common/rng_test.cpp
               LIBS loom_common nlohmann_json::nlohmann_json)
 loom_add_test(cli_test SOURCES tools/cli_test.cpp LIBS loom_common nlohmann_json::nlohmann_json)
 loom_add_test(envs_zarr_test SOURCES envs/zarr_test.cpp LIBS loom_envs)

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/rng.h"
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
@@ -39,13 +40,6 @@ struct DemosOptions {
   std::uint64_t seed = 0;
   std::string   out;
 };
-
-std::uint64_t mix(std::uint64_t x) {  // splitmix64 finalizer
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
-}
 
 void run_demos(const DemosOptions& o) {
   using namespace envs::cloth;
@@ -82,7 +76,7 @@ void run_demos(const DemosOptions& o) {
       std::vector<std::uint64_t> seeds(static_cast<std::size_t>(n_env));
       for (int e = 0; e < n_env; ++e) {
         const int i = pending[w0 + static_cast<std::size_t>(std::min(e, m - 1))];
-        seeds[static_cast<std::size_t>(e)] = mix(o.seed ^ mix(static_cast<std::uint64_t>(i) * 1000003ull + static_cast<std::uint64_t>(attempts[static_cast<std::size_t>(i)])));
+        seeds[static_cast<std::size_t>(e)] = splitmix64(o.seed ^ splitmix64(static_cast<std::uint64_t>(i) * 1000003ull + static_cast<std::uint64_t>(attempts[static_cast<std::size_t>(i)])));
       }
       runtime::reset_all(batch, seeds);
       for (int e = 0; e < n_env; ++e) experts[static_cast<std::size_t>(e)].reset(batch.env(e));

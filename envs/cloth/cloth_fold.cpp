@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "common/error.h"
+#include "common/rng.h"
 #include "envs/cloth/cloth_variations.h"
 
 namespace loom::envs::cloth {
@@ -15,13 +16,6 @@ using Vec3 = Eigen::Vector3d;
 
 // Field indices, in spec() order.
 enum FieldId { kKeyPoint, kPerf, kNormPerf, kReward, kFailure, kVariation, kParticles, kDims };
-
-std::uint64_t splitmix(std::uint64_t x) {
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
-}
 
 }  // namespace
 
@@ -115,7 +109,7 @@ void ClothFold::reset(std::uint64_t seed, const Slot& out) {
     const int   tr    = set.train_count();
     const int   lo    = cfg_.eval ? tr : 0;
     const int   count = cfg_.eval ? static_cast<int>(set.items.size()) - tr : tr;
-    variation_id_     = lo + static_cast<int>(splitmix(seed) % static_cast<std::uint64_t>(count));
+    variation_id_     = lo + static_cast<int>(splitmix64(seed) % static_cast<std::uint64_t>(count));
     const ClothVariation& v = set.items[static_cast<std::size_t>(variation_id_)];
     reset_to(v.dimx, v.dimy, v.positions, out);
   } else {
@@ -326,7 +320,7 @@ void ClothFold::handle_failure(Failure why, const Slot& out) {
   std::uint64_t total = 0;
   for (auto c : failure_counts_) total += c;
   const std::string msg = last_failure_;
-  reset(splitmix(episode_seed_ ^ splitmix(total)), out);
+  reset(splitmix64(episode_seed_ ^ splitmix64(total)), out);
   last_failure_ = msg;
   write_fields(out, why);
 }

@@ -8,6 +8,7 @@
 
 #include "common/atomic_file.h"
 #include "common/error.h"
+#include "common/rng.h"
 #include "envs/cloth/cloth_fold.h"
 
 namespace loom::envs::cloth {
@@ -17,17 +18,10 @@ namespace {
 constexpr char          kMagic[8] = {'L', 'O', 'O', 'M', 'C', 'L', 'T', 'H'};
 constexpr std::uint32_t kVersion  = 1;
 
-std::uint64_t mix(std::uint64_t x) {
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
-}
-
 }  // namespace
 
 std::uint64_t variation_seed(std::uint64_t set_seed, int index) {
-  return mix(mix(set_seed) ^ static_cast<std::uint64_t>(index));
+  return splitmix64(splitmix64(set_seed) ^ static_cast<std::uint64_t>(index));
 }
 
 ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed) {

@@ -13,7 +13,7 @@
 #include <utility>
 #include <vector>
 
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "ops/gemm.h"
 
 namespace {
@@ -48,7 +48,7 @@ int main(int argc, char** argv) {
   for (std::size_t i = 0; i <= kernels.size(); ++i) std::printf("---:|");
   std::printf("\n");
   for (const Shape& s : shapes) {
-    graph::Rng                      rng(7);
+    Rng                             rng(7);
     const long                      wsize = s.weights_are_b ? s.n * s.k : s.m * s.k;
     std::vector<std::vector<float>> w(static_cast<std::size_t>(copies), std::vector<float>(static_cast<std::size_t>(wsize)));
     for (auto& m : w)

@@ -23,7 +23,7 @@
 #include <vector>
 
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "ops/gemm.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -112,7 +112,7 @@ int main(int argc, char** argv) {
       {"paper_dw_l3 1024x128x256 (B^T)", false, true, 1024, 128, 256},
       {"paper_dw_l3 as NN: cols dyt 128x1024x256", false, false, 128, 1024, 256},
   };
-  graph::Rng rng(3);
+  Rng rng(3);
   for (const Case& cs : cases) {
     const std::int64_t ar = cs.ta ? cs.k : cs.m, ac = cs.ta ? cs.m : cs.k;
     const std::int64_t br = cs.tb ? cs.n : cs.k, bc = cs.tb ? cs.k : cs.n;

@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "models/vision/resnet18_gn.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -84,7 +84,7 @@ int main(int argc, char** argv) {
   ps.init_from(g, 1);
   runtime::TbbParallel par(threads);
   graph::Program       p(g, outs, ps, {.workers = threads});
-  graph::Rng           rng(2);
+  Rng                  rng(2);
   for (float& v : p.input(image)) v = rng.uniform(-1, 1);
   for (float& v : p.input(target)) v = rng.normal();
 

@@ -11,7 +11,7 @@
 
 #include "graph/optim.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "models/bench/bench_util.h"
 #include "models/transformer/transformer_for_diffusion.h"
 #include "ops/ops.h"
@@ -48,7 +48,7 @@ int main(int argc, char** argv) {
   ps.init_from(g, 1);
   runtime::TbbParallel par(threads);
   graph::Program       p(g, outs, ps, {.workers = threads});
-  graph::Rng           rng(2);
+  Rng                  rng(2);
   for (float& v : p.input(x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);

@@ -8,7 +8,7 @@
 
 #include "graph/optim.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -76,7 +76,7 @@ TEST(Allocation, SmallUnetTrainingStepAllocatesNothingAfterWarmup) {
   ps.init_from(g, 1);
   runtime::TbbParallel par(2);
   graph::Program       p(g, outs, ps, {.workers = 2});
-  graph::Rng           rng(2);
+  Rng                  rng(2);
   for (float& v : p.input(x)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);

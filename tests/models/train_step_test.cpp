@@ -6,7 +6,7 @@
 #include "common/hash.h"
 #include "graph/optim.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "models/cond_unet1d.h"
 #include "ops/ops.h"
 #include "runtime/tbb_parallel.h"
@@ -49,7 +49,7 @@ std::pair<std::vector<float>, std::uint64_t> train(const graph::Parallel& par, i
   std::vector<graph::Tensor> outs{tg.loss};
   outs.insert(outs.end(), tg.grads.begin(), tg.grads.end());
   graph::Program p(tg.g, outs, ps, {.workers = par.workers()});
-  graph::Rng     rng(3);
+  Rng            rng(3);
   for (float& v : p.input(tg.sample)) v = rng.normal();
   for (float& v : p.input(tg.noise)) v = rng.normal();
   for (float& v : p.input(tg.cond)) v = rng.uniform(-1, 1);

@@ -14,7 +14,7 @@
 #include "common/shared_data.h"
 #include "graph/optim.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "graph/safetensors.h"
 #include "models/transformer/mlp.h"
 #include "models/transformer/transformer_encoder.h"
@@ -235,7 +235,7 @@ TEST(Mlp, NamesShapesAndForwardMatchAHostComputation) {
   graph::ParamStore ps;
   ps.init_from(g, 3);
   graph::Program p(g, {y}, ps);
-  graph::Rng     rng(1);
+  Rng            rng(1);
   for (float& v : p.input(x)) v = rng.uniform(-1, 1);
   p.run(graph::SerialParallel{});
   const auto w0 = ps.at("state_encoder.0.weight").value.span(), b0 = ps.at("state_encoder.0.bias").value.span();
@@ -306,7 +306,7 @@ TrainRun train(const graph::Parallel& par, int steps) {
   std::vector<Tensor> outs{loss};
   outs.insert(outs.end(), grads.begin(), grads.end());
   graph::Program p(g, outs, ps, {.workers = par.workers()});
-  graph::Rng     rng(3);
+  Rng            rng(3);
   for (float& v : p.input(sample)) v = rng.normal();
   for (float& v : p.input(noise)) v = rng.normal();
   for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
@@ -315,7 +315,7 @@ TrainRun train(const graph::Parallel& par, int steps) {
   for (const std::string& n : transformer_no_decay_params(g)) opt.exclude_from_weight_decay(n);
   TrainRun run;
   for (int s = 0; s < steps; ++s) {
-    ops::set_dropout_seed(p.input(seed), graph::Rng(7).split(static_cast<std::uint64_t>(s)).next_u64());
+    ops::set_dropout_seed(p.input(seed), Rng(7).split(static_cast<std::uint64_t>(s)).next_u64());
     p.run(par);
     run.losses.push_back(p.value(loss)[0]);
     std::vector<std::span<const float>> gs;

@@ -11,7 +11,7 @@
 #include <thread>
 #include <vector>
 
-#include "graph/rng.h"
+#include "common/rng.h"
 
 namespace loom::ops {
 namespace {
@@ -24,7 +24,7 @@ struct Problem {
 
 Problem make(bool ta, bool tb, std::int64_t m, std::int64_t n, std::int64_t k, std::uint64_t seed) {
   Problem p{ta, tb, m, n, k, (ta ? m : k) + 3, (tb ? k : n) + 5, n + 7, {}, {}, {}};
-  graph::Rng rng(seed);
+  Rng rng(seed);
   p.a.resize(static_cast<std::size_t>((ta ? k : m) * p.lda));
   p.b.resize(static_cast<std::size_t>((tb ? n : k) * p.ldb));
   p.c0.resize(static_cast<std::size_t>(m * p.ldc));
@@ -87,7 +87,7 @@ TEST(Gemm, SameBitsOnAnyThread) {
 // element is the same bits as when computed alone (its value depends on its two rows only).
 TEST(DotsNt, MatchesDoubleReferenceAndDependsOnlyOnItsRows) {
   for (auto [m, n, k] : {std::array<std::int64_t, 3>{1, 1, 1}, {1, 150, 37}, {3, 70, 16}, {37, 5, 300}, {9, 6, 17}, {7, 9, 1283}, {2, 3, 24}}) {
-    graph::Rng         rng(static_cast<std::uint64_t>(m * 7 + n * 3 + k));
+    Rng                rng(static_cast<std::uint64_t>(m * 7 + n * 3 + k));
     const std::int64_t lda = k + 3, ldb = k + 1;
     std::vector<float> a(static_cast<std::size_t>(m * lda)), b(static_cast<std::size_t>(n * ldb));
     for (float& v : a) v = rng.uniform(-1, 1);

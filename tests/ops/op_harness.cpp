@@ -9,7 +9,7 @@
 
 #include "common/hash.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "ops/ops.h"
 
 namespace loom::test {
@@ -17,7 +17,7 @@ namespace loom::test {
 using graph::Tensor;
 
 void fill_uniform(std::span<float> v, std::uint64_t seed, std::uint64_t index, float lo, float hi) {
-  graph::Rng rng = graph::Rng(seed).split(index);
+  Rng rng = Rng(seed).split(index);
   for (float& x : v) x = rng.uniform(lo, hi);
 }
 

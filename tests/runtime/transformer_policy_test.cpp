@@ -16,7 +16,7 @@
 #include "envs/dataset/zarr.h"
 #include "graph/checkpoint.h"
 #include "graph/program.h"
-#include "graph/rng.h"
+#include "common/rng.h"
 #include "graph/safetensors.h"
 #include "models/policy/obs_encoder.h"
 #include "ops/ops.h"
@@ -140,7 +140,7 @@ TEST(TransformerPolicyConfig, PresetsAreDpsConfigs) {
 
 // Fills every input of `prog` that the test names with seeded uniform values.
 void fill_uniform(graph::Program& prog, const std::vector<graph::Tensor>& ins, std::uint64_t seed) {
-  graph::Rng rng(seed);
+  Rng rng(seed);
   for (const auto& t : ins)
     for (float& v : prog.input(t)) v = rng.uniform(-1, 1);
 }
@@ -237,7 +237,7 @@ TEST(TransformerPolicy, WeightDecayGroupsMatchOneAdamWStepByHand) {
     for (const auto& [name, w] : wd) opt.set_weight_decay(name, w);
     std::vector<std::vector<float>> grads;
     std::vector<std::vector<float>> p0;
-    graph::Rng                      rng(4);
+    Rng                             rng(4);
     for (const auto& e : ps) {
       grads.emplace_back(static_cast<std::size_t>(e.value.size()));
       for (float& v : grads.back()) v = rng.uniform(-1, 1);
