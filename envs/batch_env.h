@@ -1,19 +1,31 @@
-// The one contract every loom env meets, so PushT, ClothFold, the rollout evaluator and the
-// training-data generators share a single batched interface (EnvPool's declare-once idea, MuJoCo's
-// const-config / mutable-state split, Box2D's "kernels step a range").
+// The one contract every loom env meets, so PushT, ClothFold, the rollout evaluator, the
+// training-data generators and RL loops share a single batched interface (EnvPool's declare-once
+// idea, MuJoCo's const-config / mutable-state split, Box2D's "kernels step a range"). The concept
+// BatchEnv below checks it at compile time.
 //
 // An env type E provides:
 //   using Config = ...;                           // def struct with defaults and units
-//   static EnvSpec spec(const Config&);           // action size and the fields it writes
+//   using State  = ...;                           // everything that determines the next steps
+//   static EnvSpec spec(const Config&);           // action size, time limit, seed range, fields
 //   explicit E(const Config&);                    // builds one instance (no seed yet)
 //   void        reset(std::uint64_t seed, const Slot& out);   // new episode, writes fields
 //   StepOutcome step(std::span<const float> action, const Slot& out);
+//   State       save() const;                     // the env's full state, mid-episode
+//   void        restore(const State&, const Slot& out);       // back to it, writes fields
 // reset() and step() write the env's row of every enabled field through `out`; nothing is
 // returned by value and nothing is allocated per step. An env knows nothing of threads: Batch<E>
 // steps a range of env indices and runtime::EnvPool runs ranges in parallel. Each env draws only
 // from its own seed, so results are identical at any thread count.
+//
+// A step ends the episode when it reports terminated (the task's own end), truncated (the
+// episode reached spec.max_steps without terminating) or failed (numerical failure; the env's
+// fields keep its last good state). An env never starts another episode by itself: the caller
+// resets it, or Batch<E> does under AutoReset::on_episode_end, with the seed episode_seed() gives.
+// restore() followed by the same actions reproduces the uninterrupted run bit for bit, in a fresh
+// env or in one that has stepped elsewhere since.
 #pragma once
 
+#include <concepts>
 #include <cstddef>
 #include <cstdint>
 #include <span>
@@ -21,6 +33,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/rng.h"
 #include "envs/dtype.h"
 
 namespace loom::envs {
@@ -41,7 +54,8 @@ struct FieldSpec {
 struct EnvSpec {
   std::string            task;             // "pusht", "clothfold"
   int                    action_dim = 0;
-  int                    max_steps  = 0;   // episode limit in control steps
+  int                    max_steps  = 0;   // episode limit in control steps (truncated when reached)
+  int                    seed_bits  = 64;  // reset() takes seeds below 2^seed_bits (PushT: 32, numpy's RandomState)
   std::vector<FieldSpec> fields;           // observations and per-step info (coverage, ...)
 
   int field_index(const std::string& name) const {
@@ -52,10 +66,22 @@ struct EnvSpec {
 };
 
 struct StepOutcome {
-  float reward = 0.0f;
-  bool  done   = false;   // task success / terminal state
-  bool  failed = false;   // numerical failure (NaN, solver error): the episode cannot go on
+  float reward     = 0.0f;
+  bool  terminated = false;  // task success / terminal state: the episode ended on its own
+  bool  truncated  = false;  // the time limit (EnvSpec::max_steps) reached without terminating
+  bool  failed     = false;  // numerical failure (NaN, solver error): the episode cannot go on
+  bool  episode_ended() const { return terminated || truncated || failed; }
 };
+
+// The seed of episode `episode` of an env whose first episode was reset with `env_seed`. Episode 0
+// is env_seed itself (so an explicit reset and the first episode agree); later ones are
+// SplitMix64 of the env seed and the index, reduced to the env's seed range (EnvSpec::seed_bits).
+// A pure function: an env's episode sequence depends on nothing but its seed.
+constexpr std::uint64_t episode_seed(std::uint64_t env_seed, std::uint64_t episode, int seed_bits = 64) {
+  if (episode == 0) return env_seed;
+  const std::uint64_t h = splitmix64(env_seed ^ splitmix64(episode));
+  return seed_bits >= 64 ? h : h >> (64 - seed_bits);
+}
 
 // Where one env writes its row of each field. ptr[k] is null when field k is disabled.
 struct Slot {
@@ -101,18 +127,46 @@ class BatchBuffers {
   std::vector<std::vector<std::byte>>  data_;
 };
 
+// The contract above, checked at compile time (Batch<E> requires it; each env static_asserts it).
+template <typename E>
+concept BatchEnv =
+    std::constructible_from<E, const typename E::Config&> && std::move_constructible<E> &&
+    requires(E& e, const E& ce, const typename E::Config& cfg, std::uint64_t seed, std::span<const float> action,
+             const Slot& out, const typename E::State& state) {
+      { E::spec(cfg) } -> std::same_as<EnvSpec>;
+      { e.reset(seed, out) } -> std::same_as<void>;
+      { e.step(action, out) } -> std::same_as<StepOutcome>;
+      { ce.save() } -> std::same_as<typename E::State>;
+      { e.restore(state, out) } -> std::same_as<void>;
+    };
+
+// What a batch does with an env whose episode ended (terminated, truncated or failed).
+//   off:            nothing; the caller resets it (or, where the env allows, keeps stepping it,
+//                   as the PushT evaluator holds finished envs still).
+//   on_episode_end: the env's next step_range resets it instead of stepping it (its action is
+//                   ignored, restarted() is 1, reward and flags are 0), with the seed
+//                   episode_seed(env seed, episode index). The step that ended the episode keeps
+//                   its final observation in the buffers, as Gymnasium's and EnvPool's next-step
+//                   auto-reset: a learner can still bootstrap from a truncated episode's last state.
+enum class AutoReset : std::uint8_t { off, on_episode_end };
+
 // N instances of E with their batch buffers and per-env outcome arrays. Stepping is over index
 // ranges [begin, end) so a scheduler can split the work; each index is touched by one caller.
-template <typename E>
+template <BatchEnv E>
 class Batch {
  public:
   using Config = typename E::Config;
+  using State  = typename E::State;
 
-  Batch(const Config& cfg, int num_envs)
-      : spec_(E::spec(cfg)), buffers_(spec_, num_envs),
-        reward_(static_cast<std::size_t>(num_envs)), done_(static_cast<std::size_t>(num_envs)),
-        failed_(static_cast<std::size_t>(num_envs)), failures_(static_cast<std::size_t>(num_envs)) {
-    envs_.reserve(static_cast<std::size_t>(num_envs));
+  Batch(const Config& cfg, int num_envs, AutoReset auto_reset = AutoReset::off)
+      : spec_(E::spec(cfg)), buffers_(spec_, num_envs), auto_reset_(auto_reset) {
+    const auto n = static_cast<std::size_t>(num_envs);
+    for (auto* v : {&terminated_, &truncated_, &failed_, &restarted_, &ended_, &failed_episode_}) v->assign(n, 0);
+    reward_.assign(n, 0.0f);
+    failures_.assign(n, 0);
+    seed_.assign(n, 0);
+    episode_.assign(n, 0);
+    envs_.reserve(n);
     for (int i = 0; i < num_envs; ++i) {
       envs_.emplace_back(cfg);
       slots_.push_back(buffers_.slot(i));
@@ -121,46 +175,83 @@ class Batch {
 
   int            size() const { return static_cast<int>(envs_.size()); }
   const EnvSpec& spec() const { return spec_; }
+  AutoReset      auto_reset() const { return auto_reset_; }
   BatchBuffers&  buffers() { return buffers_; }
   E&             env(int i) { return envs_[static_cast<std::size_t>(i)]; }
 
-  // Resets envs [begin, end) with seeds[i] (absolute env index i).
+  // Resets envs [begin, end) with seeds[i] (absolute env index i): episode 0 of env seed seeds[i].
   void reset_range(int begin, int end, std::span<const std::uint64_t> seeds) {
     for (int i = begin; i < end; ++i) {
       const auto u = static_cast<std::size_t>(i);
-      envs_[u].reset(seeds[u], slots_[u]);
-      reward_[u] = 0.0f;
-      done_[u] = failed_[u] = 0;
+      seed_[u]     = seeds[u];
+      episode_[u]  = 0;
+      start_episode(u, seeds[u]);
+      restarted_[u] = 0;
     }
   }
 
-  // Steps envs [begin, end); actions is [N, action_dim]. A failed env is reported (failed=1,
-  // failure count bumped); the caller decides whether to reset it.
+  // Steps envs [begin, end); actions is [N, action_dim]. A failed env is reported (failed=1; its
+  // episode counted once in failures()); what happens next is the AutoReset policy's.
   void step_range(int begin, int end, std::span<const float> actions) {
     const auto a = static_cast<std::size_t>(spec_.action_dim);
     for (int i = begin; i < end; ++i) {
-      const auto        u   = static_cast<std::size_t>(i);
+      const auto u = static_cast<std::size_t>(i);
+      if (auto_reset_ == AutoReset::on_episode_end && ended_[u]) {
+        start_episode(u, episode_seed(seed_[u], ++episode_[u], spec_.seed_bits));
+        restarted_[u] = 1;
+        continue;
+      }
       const StepOutcome out = envs_[u].step(actions.subspan(u * a, a), slots_[u]);
-      reward_[u] = out.reward;
-      done_[u]   = out.done ? 1 : 0;
-      failed_[u] = out.failed ? 1 : 0;
-      failures_[u] += out.failed ? 1 : 0;
+      reward_[u]     = out.reward;
+      terminated_[u] = out.terminated ? 1 : 0;
+      truncated_[u]  = out.truncated ? 1 : 0;
+      failed_[u]     = out.failed ? 1 : 0;
+      restarted_[u]  = 0;
+      ended_[u]      = out.episode_ended() ? 1 : 0;
+      if (out.failed && !failed_episode_[u]) ++failures_[u];
+      failed_episode_[u] |= failed_[u];
     }
   }
 
+  // Env i's full state, and back to it (writes its row; flags cleared; its episode index and
+  // seed stay the batch's).
+  State save(int i) const { return envs_[static_cast<std::size_t>(i)].save(); }
+  void  restore(int i, const State& s) {
+    const auto u = static_cast<std::size_t>(i);
+    envs_[u].restore(s, slots_[u]);
+    reward_[u] = 0.0f;
+    terminated_[u] = truncated_[u] = failed_[u] = restarted_[u] = ended_[u] = failed_episode_[u] = 0;
+  }
+
   std::span<const float>         reward() const { return reward_; }
-  std::span<const std::uint8_t>  done() const { return done_; }
+  std::span<const std::uint8_t>  terminated() const { return terminated_; }
+  std::span<const std::uint8_t>  truncated() const { return truncated_; }
   std::span<const std::uint8_t>  failed() const { return failed_; }
-  std::span<const std::uint32_t> failures() const { return failures_; }  // since construction
+  std::span<const std::uint8_t>  restarted() const { return restarted_; }  // this step auto-reset the env
+  std::span<const std::uint32_t> failures() const { return failures_; }    // failed episodes since construction
+  std::span<const std::uint64_t> episode() const { return episode_; }      // index since reset_range
+  std::uint64_t current_seed(int i) const {  // the seed env i's current episode was reset with
+    const auto u = static_cast<std::size_t>(i);
+    return episode_seed(seed_[u], episode_[u], spec_.seed_bits);
+  }
 
  private:
+  void start_episode(std::size_t u, std::uint64_t seed) {
+    envs_[u].reset(seed, slots_[u]);
+    reward_[u] = 0.0f;
+    terminated_[u] = truncated_[u] = failed_[u] = ended_[u] = failed_episode_[u] = 0;
+  }
+
   EnvSpec                    spec_;
   BatchBuffers               buffers_;
+  AutoReset                  auto_reset_;
   std::vector<E>             envs_;
   std::vector<Slot>          slots_;
   std::vector<float>         reward_;
-  std::vector<std::uint8_t>  done_, failed_;
+  std::vector<std::uint8_t>  terminated_, truncated_, failed_, restarted_;
+  std::vector<std::uint8_t>  ended_, failed_episode_;  // per env: the episode is over / has failed
   std::vector<std::uint32_t> failures_;
+  std::vector<std::uint64_t> seed_, episode_;  // per env: seed of episode 0, current episode index
 };
 
 }  // namespace loom::envs

@@ -175,7 +175,7 @@ PushTEvalResult evaluate_pusht(const ActionSource& source, const PushTEvalConfig
             e.score = std::max(e.score, static_cast<double>(batch.reward()[i]));
             e.coverage = std::max(e.coverage, static_cast<double>(cov[i]));
             if (i < rec.size()) record(i, &act[i * 2]);
-            if (batch.done()[i]) {
+            if (batch.terminated()[i]) {
               e.success = true;
               done[i]   = true;
             }

@@ -122,30 +122,27 @@ void run_cloth(const ClothOptions& o) {
   if (!o.dump.empty() && !dump_h5) dump = "step,row,col,x,y,z\n";
   add_dump(0);
   const int dimx0 = env.dimx(), dimy0 = env.dimy();
+  int       stepped = 0;  // steps taken: a failure ends the episode early
   for (int t = 1; t <= steps; ++t) {
     if (!given.empty()) std::copy(given[static_cast<std::size_t>(t - 1)].begin(), given[static_cast<std::size_t>(t - 1)].end(), a.begin());
     else if (o.policy == "expert") expert.act(env, a);
     else if (o.policy == "random") for (float& v : a) v = u(rng);
     const envs::StepOutcome r = env.step(a, slot);
-    if (r.failed) {
-      spdlog::warn("step {}: failure ({}), env reset", t, env.last_failure());
-      expert.reset(env);
-    }
+    stepped                   = t;
+    if (r.failed) spdlog::warn("step {}: failure ({}): the episode ends here", t, env.last_failure());
     csv += fmt::format("{},{:.9g},{:.9g},{:.9g},{},{}\n", t, batch.buffers().field<float>("normalized_performance")[0],
                        batch.buffers().field<float>("performance")[0], r.reward, r.failed ? 1 : 0,
                        batch.buffers().field<float>("failure")[0]);
     add_dump(t);
     add_frame();
+    if (r.failed) break;  // the last row says failed; the env does not start another cloth
   }
   write_file_atomically(o.out, csv);
   if (!o.dump.empty() && !dump_h5) write_file_atomically(o.dump, dump);
   if (dump_h5) {
-    // A failure resets the env (possibly to another size): the dump then holds only whole-grid rows
-    // of the first cloth, so it is refused rather than written wrong.
-    if (env.dimx() != dimx0 || env.dimy() != dimy0) fail("--dump: the cloth was reset to another size after a failure");
     envs::Episode ep;
     ep.seed                          = static_cast<std::int64_t>(o.seed);
-    const auto T1                    = static_cast<std::int64_t>(steps + 1);
+    const auto T1                    = static_cast<std::int64_t>(stepped + 1);
     ep.arrays["actions"]             = envs::Array::f32({T1, 8}, dump_act);
     ep.arrays["obs/particles"]       = envs::Array::f32({T1, static_cast<std::int64_t>(dimx0) * dimy0, 3}, dump_pos);
     const std::string args = fmt::format(R"({{"resolution":"{}","seed":{},"dimx":{},"dimy":{},"spacing":{}}})", o.resolution, o.seed,
@@ -154,7 +151,7 @@ void run_cloth(const ClothOptions& o) {
                         {}, [&](envs::DatasetWriter& w) { w.add_demo(ep); });
   }
   if (video) video->finish();
-  spdlog::info("clothfold {}x{}, {} steps, final normalized performance {:.4f}", env.dimx(), env.dimy(), steps,
+  spdlog::info("clothfold {}x{}, {} steps, final normalized performance {:.4f}", env.dimx(), env.dimy(), stepped,
                batch.buffers().field<float>("normalized_performance")[0]);
 }
 

@@ -177,11 +177,11 @@ int main(int argc, char** argv) {
         for (const char* f : {"key_point", "normalized_performance", "reward"})
           for (float x : batch.buffers().field<float>(f)) non_finite_outputs += std::isfinite(x) ? 0 : 1;
         if (out.failed) std::fprintf(stderr, "episode %d step %d failed: %s\n", e, t, env.last_failure().c_str());
-        if (out.failed && policy == "expert") expert.reset(env);
         ++total_steps;
+        if (out.failed) break;  // the episode ends (the env does not start another cloth)
       }
       step_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      {  // a failure may have rebuilt the integrator (new cloth size): then count from zero
+      {  // the integrator is rebuilt only by a reset to another cloth size: then count from zero
         const IntegratorStats& ep1 = env.integrator_stats();
         const bool same = ep1.steps >= ep0.steps;
         sum.steps += ep1.steps - (same ? ep0.steps : 0);

@@ -131,6 +131,10 @@ void ClothFold::reset_to(int dimx, int dimy, const Eigen::VectorXd& x0, const Sl
   model_->set_kinematic({});
   model_->clear_friction_anchors();
   held_ = {-1, -1};
+  start_ = x0;
+  actions_.clear();
+  actions_.reserve(static_cast<std::size_t>(cfg_.horizon) * kActionDim);  // no allocation per step
+  episode_failure_ = Failure::none;
 
   // Picker reset centre: midpoint of particles 0 and dimx*(dimy-1) (the column-0 edge), y = 0.1;
   // workspace x/z ranges re-centred on it (SoftGym Picker.reset).
@@ -291,6 +295,16 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
     pick[u]      = clip(action[4 * u + 3]) > 0.0;  // raw (a+1)/2 > 0.5
   }
 
+  if (episode_failure_ != Failure::none) {  // the episode is over: nothing moves
+    write_fields(out, episode_failure_);
+    return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
+  }
+  good_y_          = integ_->state();
+  good_picker_     = picker_;
+  good_picker_vel_ = picker_vel_;
+  good_held_       = held_;
+  good_time_       = integ_->time();
+
   Failure      why      = Failure::none;
   const double step_end = integ_->time() + cfg_.action_repeat * cfg_.frame_dt;  // s
   for (int r = 0; r < cfg_.action_repeat; ++r) {
@@ -303,26 +317,88 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
     for (std::size_t u = 0; u < 2; ++u)
       if (((next[u] - picker_[u]) / cfg_.frame_dt - picker_vel_[u]).norm() > 1e-9) t_stop = 0.0;  // = this frame's end
     if (!stage_solve(why, t_stop) || !stage_check(why)) {
-      handle_failure(why, out);
-      return {.reward = 0.0f, .done = false, .failed = true};
+      end_episode_failed(why, out);
+      return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
     }
   }
   ++step_;
+  if (step_ <= cfg_.horizon) actions_.insert(actions_.end(), action.begin(), action.end());  // reserved: no allocation
   const double perf = performance();
   write_fields(out, Failure::none);
-  return {.reward = static_cast<float>(perf), .done = false, .failed = false};
+  return {.reward = static_cast<float>(perf), .terminated = false, .truncated = step_ >= cfg_.horizon, .failed = false};
 }
 
-// The episode cannot go on: count the reason, start a fresh episode (seed derived from the failed
-// episode's seed and the failure count, so the stream stays deterministic) and report the failure.
-void ClothFold::handle_failure(Failure why, const Slot& out) {
+// The episode cannot go on: count the reason and go back to the state before the step, so the
+// fields (and positions(), render()) show the last good cloth, never a broken one. Starting
+// another episode is the caller's (or Batch's AutoReset) decision.
+void ClothFold::end_episode_failed(Failure why, const Slot& out) {
   ++failure_counts_[static_cast<std::size_t>(why)];
-  std::uint64_t total = 0;
-  for (auto c : failure_counts_) total += c;
+  episode_failure_ = why;
+  integ_->state()  = good_y_;
+  picker_          = good_picker_;
+  picker_vel_      = good_picker_vel_;
+  held_            = good_held_;
   const std::string msg = last_failure_;
-  reset(splitmix64(episode_seed_ ^ splitmix64(total)), out);
+  integ_->restart(good_time_);  // the clock back too (the integrator is not stepped again)
   last_failure_ = msg;
   write_fields(out, why);
+}
+
+std::string ClothFold::config_key() const {
+  return fmt::format("resolution '{}', spacing {} m, frame_dt {} s, action_repeat {}, max_delta {} m, integrator {}",
+                     cfg_.resolution, cfg_.spacing, cfg_.frame_dt, cfg_.action_repeat, cfg_.max_delta,
+                     static_cast<int>(cfg_.integrator.method));
+}
+
+ClothFoldState ClothFold::save() const {
+  ClothFoldState s;
+  if (start_.size() == 0) return s;  // never reset: dimx = 0
+  LOOM_CHECK(step_ <= cfg_.horizon, "ClothFold::save: step {} is past the horizon {}, where its replay log ends", step_,
+             cfg_.horizon);
+  const std::int64_t n = model_->num_particles();
+  const auto         y = integ_->state();
+  s.dimx         = model_->dimx();
+  s.dimy         = model_->dimy();
+  s.start        = start_;
+  s.variation_id = variation_id_;
+  s.episode_seed = episode_seed_;
+  s.actions      = actions_;
+  s.failure      = episode_failure_;
+  s.config       = config_key();
+  s.x            = y.head(3 * n);
+  s.v            = y.tail(3 * n);
+  s.pickers      = picker_;
+  s.held         = held_;
+  s.step         = step_;
+  s.time         = integ_->time();
+  return s;
+}
+
+void ClothFold::restore(const State& s, const Slot& out) {
+  LOOM_CHECK(s.dimx > 0 && s.dimy > 0, "ClothFold::restore: the state was saved by an env that was never reset");
+  if (s.config != config_key())
+    fail("ClothFold::restore: the state was saved by an env with {}; this env has {}", s.config, config_key());
+  LOOM_CHECK(s.actions.size() % kActionDim == 0, "ClothFold::restore: {} action values is not a whole number of steps of {}",
+             s.actions.size(), kActionDim);
+  const Slot none{std::vector<std::byte*>(spec(cfg_).fields.size(), nullptr)};  // replayed steps write nothing
+  reset_to(s.dimx, s.dimy, s.start, none);
+  variation_id_ = s.variation_id;
+  episode_seed_ = s.episode_seed;
+  const std::span<const float> actions(s.actions);
+  for (std::size_t k = 0; k * kActionDim < actions.size(); ++k)
+    if (step(actions.subspan(k * kActionDim, kActionDim), none).failed)
+      fail("ClothFold::restore: replaying step {} of the saved episode failed ({})", k + 1, last_failure_);
+  episode_failure_ = s.failure;
+  const std::int64_t n = model_->num_particles();
+  const auto         y = integ_->state();
+  const char*        differs = y.head(3 * n) != s.x ? "positions"
+                               : y.tail(3 * n) != s.v ? "velocities"
+                               : picker_ != s.pickers ? "pickers"
+                               : held_ != s.held      ? "held particles"
+                               : step_ != s.step      ? "step count"
+                               : integ_->time() != s.time ? "clock" : nullptr;
+  if (differs) fail("ClothFold::restore: replaying the saved actions did not reproduce the saved {} (other physics settings?)", differs);
+  write_fields(out, episode_failure_);
 }
 
 void ClothFold::render(int size, std::span<std::uint8_t> rgb) const {

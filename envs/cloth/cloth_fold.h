@@ -68,9 +68,36 @@ struct ClothFoldConfig {
   int max_particles() const { return side_count(max_side_sg) * side_count(max_side_sg); }
 };
 
+// Everything that determines a ClothFold episode's next steps (ClothFold::save / restore). CVODE
+// carries its history (Nordsieck array, step size and order, the preconditioner's age) from one
+// env step into the next, and SUNDIALS offers no way to set that history: setting positions,
+// velocities, pickers, held particles and clock with a CVODE restart already differs at the next
+// step (measured with tests/envs/env_contract_test.cpp). restore() therefore restarts the episode
+// from `start` and replays `actions`, which by determinism reproduces all of it (integrator
+// history, contacts, friction anchors included); the physical state below is then checked against
+// the replay. Cost: one env step per step saved. The log is reserved for the horizon at a reset (no
+// allocation per step); an env stepped past the horizon cannot be saved.
+struct ClothFoldState {
+  // the episode: the cloth it started from and every action since
+  int                dimx = 0, dimy = 0;       // 0: saved before any reset
+  Eigen::VectorXd    start;                    // [3 dimx dimy] m, the positions reset_to() began from
+  int                variation_id = -1;
+  std::uint64_t      episode_seed = 0;
+  std::vector<float> actions;                  // [steps, 8], normalized, as given to step()
+  Failure            failure = Failure::none;  // why the episode ended, if it failed
+  std::string        config;                   // the settings the replay depends on (checked)
+  // what they reproduce: positions, velocities, pickers, held particles, clock
+  Eigen::VectorXd                x, v;         // [3n] m, m/s
+  std::array<Eigen::Vector3d, 2> pickers;      // m
+  std::array<std::int32_t, 2>    held = {-1, -1};
+  int                            step = 0;
+  double                         time = 0.0;   // s, the integrator's clock
+};
+
 class ClothFold {
  public:
   using Config = ClothFoldConfig;
+  using State  = ClothFoldState;
   static constexpr int kActionDim = 8;   // 2 pickers x [dx, dy, dz, pick], each in [-1, 1]
   static constexpr int kKeyPointDim = 18;
 
@@ -85,7 +112,14 @@ class ClothFold {
   ~ClothFold();
 
   void        reset(std::uint64_t seed, const Slot& out);
+  // One env step. truncated at the horizon. A numerical failure ends the episode: failed is
+  // reported, the env goes back to the state before the step (so every field stays finite) and
+  // later steps do not simulate but report failed again until the next reset or restore.
   StepOutcome step(std::span<const float> action, const Slot& out);
+  State       save() const;
+  // Replays the state's episode (ClothFoldState); a state from an env with other settings is a
+  // loom::Error naming them.
+  void        restore(const State& s, const Slot& out);
 
   // introspection for tests, tools and benchmarks
   int                    dimx() const { return model_->dimx(); }
@@ -97,7 +131,7 @@ class ClothFold {
   double                 initial_performance() const { return perf_init_; }
   const std::array<Eigen::Vector3d, 2>& pickers() const { return picker_; }
   std::array<std::int32_t, 2>           held() const { return held_; }
-  std::span<const std::uint64_t>        failure_counts() const { return failure_counts_; }
+  std::span<const std::uint64_t>        failure_counts() const { return failure_counts_; }  // failed episodes, by reason
   const std::string&                    last_failure() const { return last_failure_; }
   const IntegratorStats&                integrator_stats() { return integ_->stats(); }
   std::string                           integrator_diag() { return integ_->diagnose(); }
@@ -118,7 +152,8 @@ class ClothFold {
   bool stage_check(Failure& why);
   void write_fields(const Slot& out, Failure failure) const;
   void build_sim(int dimx, int dimy);
-  void handle_failure(Failure why, const Slot& out);
+  void end_episode_failed(Failure why, const Slot& out);
+  std::string config_key() const;
   std::array<Eigen::Vector3d, 2> clamp_to_workspace(std::array<Eigen::Vector3d, 2> p) const;
 
   Config                           cfg_;
@@ -134,10 +169,20 @@ class ClothFold {
   int                              step_ = 0;
   int                              variation_id_ = -1;
   std::uint64_t                    episode_seed_ = 0;
+  Eigen::VectorXd                  start_;            // the episode's reset_to() positions
+  std::vector<float>               actions_;          // every step's action since then
+  Failure                          episode_failure_ = Failure::none;  // not none: the episode is over
+  // the state before the current step, returned to when the step fails
+  Eigen::VectorXd                  good_y_;
+  std::array<Eigen::Vector3d, 2>   good_picker_, good_picker_vel_;
+  std::array<std::int32_t, 2>      good_held_ = {-1, -1};
+  double                           good_time_ = 0.0;
   std::vector<std::uint64_t>       failure_counts_ = std::vector<std::uint64_t>(kNumFailureKinds, 0);
   std::string                      last_failure_;
   mutable std::unique_ptr<ClothRenderer> renderer_;  // rendering scratch (caches, z-buffer), not state
   int                              image_field_ = -1;
 };
+
+static_assert(BatchEnv<ClothFold>);
 
 }  // namespace loom::envs::cloth

@@ -100,6 +100,7 @@ EnvSpec PushT::spec(const Config& cfg) {
   EnvSpec spec{.task       = "pusht",
                .action_dim = 2,
                .max_steps  = cfg.max_steps,
+               .seed_bits  = 32,  // numpy's RandomState(seed)
                .fields     = {{.name = "state", .shape = {5}},
                               {.name = "keypoints", .shape = {20}},
                               {.name = "coverage", .shape = {1}},
@@ -189,6 +190,11 @@ void PushT::reset_to_state(const PushTState& st, const Slot& out) {
       fail("PushT state field {} = {} must be finite with magnitude <= {}", kNames[k], v[k], kMaxAbsAction);
   build_space();
   set_state(st);
+  started_ = true;
+  start_   = st;
+  targets_.clear();
+  targets_.reserve(2 * static_cast<std::size_t>(cfg_.max_steps));  // no allocation per step
+  steps_ = 0;
   observe(out);
 }
 
@@ -221,8 +227,56 @@ StepOutcome PushT::step(double tx, double ty, const Slot& out) {
     physics_step(tx, ty);
     update_coverage();
   }
+  ++steps_;
+  if (steps_ <= cfg_.max_steps) {  // the log is the episode's (reserved at reset): no allocation per step
+    targets_.push_back(tx);
+    targets_.push_back(ty);
+  }
   observe(out);
   return outcome(!ok);
+}
+
+PushT::State PushT::snapshot_bodies() const {
+  State        s;
+  const cpVect va = cpBodyGetVelocity(sim_->agent), vb = cpBodyGetVelocity(sim_->block);
+  s.now      = state();
+  s.agent_vx = va.x;
+  s.agent_vy = va.y;
+  s.block_vx = vb.x;
+  s.block_vy = vb.y;
+  s.block_w  = cpBodyGetAngularVelocity(sim_->block);
+  s.steps    = steps_;
+  return s;
+}
+
+PushT::State PushT::save() const {
+  LOOM_CHECK(steps_ <= cfg_.max_steps, "PushT::save: step {} is past the episode limit max_steps = {}, where its replay log ends",
+             steps_, cfg_.max_steps);
+  State s            = snapshot_bodies();
+  s.legacy_set_state = cfg_.legacy_set_state;
+  s.started          = started_;
+  s.start            = start_;
+  s.targets          = targets_;
+  return s;
+}
+
+void PushT::restore(const State& s, const Slot& out) {
+  LOOM_CHECK(s.started, "PushT::restore: the state was saved by an env that was never reset");
+  LOOM_CHECK(s.legacy_set_state == cfg_.legacy_set_state,
+             "PushT::restore: the state was saved with legacy_set_state = {}, this env has {}", s.legacy_set_state,
+             cfg_.legacy_set_state);
+  LOOM_CHECK(s.targets.size() == 2 * static_cast<std::size_t>(s.steps),
+             "PushT::restore: {} target values for {} steps (expected 2 per step)", s.targets.size(), s.steps);
+  reset_to_state(s.start, Slot{});
+  for (std::size_t k = 0; k < s.targets.size(); k += 2) step(s.targets[k], s.targets[k + 1], Slot{});
+  const State now = snapshot_bodies();
+  const bool  same = now.now.agent_x == s.now.agent_x && now.now.agent_y == s.now.agent_y &&
+                    now.now.block_x == s.now.block_x && now.now.block_y == s.now.block_y &&
+                    now.now.block_angle == s.now.block_angle && now.agent_vx == s.agent_vx &&
+                    now.agent_vy == s.agent_vy && now.block_vx == s.block_vx && now.block_vy == s.block_vy &&
+                    now.block_w == s.block_w;
+  LOOM_CHECK(same, "PushT::restore: replaying the saved targets did not reproduce the saved bodies' state");
+  observe(out);
 }
 
 // The block only moves while pushed (damping 0), so about half of all steps leave its pose
@@ -236,10 +290,12 @@ void PushT::update_coverage() {
 }
 
 StepOutcome PushT::outcome(bool failed) const {
-  if (failed) return {.reward = 0.0f, .done = false, .failed = true};
-  return {.reward = static_cast<float>(reward_from_coverage(coverage_)),
-          .done   = success_from_coverage(coverage_),
-          .failed = false};
+  if (failed) return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
+  const bool success = success_from_coverage(coverage_);
+  return {.reward     = static_cast<float>(reward_from_coverage(coverage_)),
+          .terminated = success,
+          .truncated  = !success && steps_ >= cfg_.max_steps,
+          .failed     = false};
 }
 
 PushTState PushT::state() const {

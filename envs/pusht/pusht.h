@@ -18,6 +18,7 @@
 #include <cstdint>
 #include <memory>
 #include <span>
+#include <vector>
 
 #include "envs/batch_env.h"
 #include "envs/pusht/pusht_geometry.h"
@@ -39,9 +40,30 @@ struct PushTState {
   double block_angle = 0;           // rad, unwrapped (as Chipmunk holds it)
 };
 
+// Everything that determines a PushT episode's next steps (PushT::save / restore). Chipmunk's
+// next step also depends on its contact cache (arbiters with the accumulated impulses it warm
+// starts from) and on its spatial index's pair order, neither of which its API can set: setting
+// the bodies' positions and velocities in a fresh space is not bit-exact once the block is being
+// pushed (measured: saved then, the next step already differs; tests/envs/env_contract_test.cpp).
+// restore() therefore rebuilds the episode from its start and replays its targets, as every reset
+// rebuilds the space anyway; the bodies' state below is then checked against the replay. Cost: one
+// control step (10 Chipmunk steps) per step saved. The log is reserved for max_steps at a reset, so
+// stepping allocates nothing; an env stepped past max_steps cannot be saved.
+struct PushTSavedState {
+  bool                legacy_set_state = true;
+  bool                started = false;  // false: saved before any reset
+  PushTState          start;            // the episode's reset_to_state() state
+  std::vector<double> targets;          // [steps, 2] px, every step's target as stepped
+  // what they reproduce
+  PushTState          now;
+  double              agent_vx = 0, agent_vy = 0, block_vx = 0, block_vy = 0, block_w = 0;  // px/s, rad/s
+  int                 steps = 0;
+};
+
 class PushT {
  public:
   using Config = PushTConfig;
+  using State  = PushTSavedState;
 
   static constexpr int    kSimHz          = 100;  // physics rate, Hz
   static constexpr int    kControlHz      = 10;   // action rate, Hz
@@ -68,8 +90,14 @@ class PushT {
   // One control step towards target `action` (px, [2]). A non-finite or out-of-range action
   // reports failed and leaves the state untouched. A Slot with fewer entries than fields (e.g.
   // Slot{}) writes nothing for the missing ones.
+  // terminated when the block covers the goal (success), truncated at max_steps.
   StepOutcome step(std::span<const float> action, const Slot& out);
   StepOutcome step(double target_x, double target_y, const Slot& out);
+  State       save() const;
+  // Replays the state's episode (PushTSavedState); a state from an env with the other
+  // set-state order is a loom::Error.
+  void        restore(const State& s, const Slot& out);
+  int         step_count() const { return steps_; }
 
   PushTState state() const;
   double     coverage() const { return coverage_; }
@@ -87,13 +115,20 @@ class PushT {
   void        observe(const Slot& out);
   void        update_coverage();
   StepOutcome outcome(bool failed) const;
+  State       snapshot_bodies() const;
 
   Config               cfg_;
   std::unique_ptr<Sim> sim_;
   double               coverage_   = 0.0;
   Pose                 covered_pose_;  // block pose coverage_ belongs to
   int                  n_contacts_ = 0;
+  bool                 started_    = false;
+  PushTState           start_;          // this episode's initial state
+  std::vector<double>  targets_;        // every step's target since then, [steps, 2]
+  int                  steps_      = 0;
 };
+
+static_assert(BatchEnv<PushT>);
 
 // Draws of the reference's reset for a seed: agent x, y, block x, y (randint), angle (randn).
 PushTState reference_reset_draw(std::uint64_t seed);

@@ -238,7 +238,10 @@ TEST(ClothFold, VariationsRoundTripAndSplitTrainFromEval) {
   EXPECT_THROW(ClothFold{wrong}, Error);
 }
 
-TEST(ClothFold, FailureIsReportedCountedAndTheEnvReset) {
+// A failure ends the episode (the env no longer starts another cloth by itself: envs/batch_env.h):
+// it is reported and counted, the env is back in its state before the failed step, further steps
+// do not simulate and report failed again, and a reset starts a new episode.
+TEST(ClothFold, FailureEndsTheEpisodeInItsLastGoodState) {
   ClothFoldConfig cfg = small_config();
   cfg.max_speed       = 0.05;  // any real motion counts as a runaway
   Single s(cfg);
@@ -246,17 +249,35 @@ TEST(ClothFold, FailureIsReportedCountedAndTheEnvReset) {
   // pick the edge and yank it up at 1 m/s
   const std::vector<float> a{0, -1, 0, 1, 0, -1, 0, 1};
   const std::vector<float> b{0, 1, 0, 1, 0, 1, 0, 1};
-  StepOutcome out = s.env.step(a, s.slot());
-  if (!out.failed) out = s.env.step(b, s.slot());
+  Eigen::VectorXd          before     = s.env.positions();
+  auto                     kp_before  = s.batch.buffers().field<float>("key_point");
+  std::vector<float>       key_before(kp_before.begin(), kp_before.end());
+  int                      step_before = s.env.step_count();
+  StepOutcome              out         = s.env.step(a, s.slot());
+  if (!out.failed) {
+    before      = s.env.positions();
+    key_before.assign(kp_before.begin(), kp_before.end());
+    step_before = s.env.step_count();
+    out         = s.env.step(b, s.slot());
+  }
   ASSERT_TRUE(out.failed);
+  EXPECT_FALSE(out.terminated || out.truncated);
   EXPECT_EQ(s.field("failure"), static_cast<float>(Failure::runaway));
   EXPECT_EQ(s.env.failure_counts()[static_cast<std::size_t>(Failure::runaway)], 1u);
   EXPECT_NE(s.env.last_failure().find("speed"), std::string::npos) << s.env.last_failure();
-  EXPECT_EQ(s.env.step_count(), 0);  // a fresh episode
-  EXPECT_FLOAT_EQ(s.field("normalized_performance"), 0.0f);
-  EXPECT_EQ(s.env.held()[0], -1);
-  // and it carries on
+  EXPECT_EQ(s.env.step_count(), step_before);  // the same episode, not a fresh one
+  EXPECT_EQ(s.env.positions(), before);        // the cloth before the failed step
+  auto kp = s.batch.buffers().field<float>("key_point");
+  EXPECT_EQ(std::vector<float>(kp.begin(), kp.end()), key_before);
+  // the episode is over: a still step moves nothing and reports failed again, not counted again
   const std::vector<float> still(8, 0.0f);
+  EXPECT_TRUE(s.env.step(still, s.slot()).failed);
+  EXPECT_EQ(s.env.positions(), before);
+  EXPECT_EQ(s.env.failure_counts()[static_cast<std::size_t>(Failure::runaway)], 1u);
+  // a reset starts the next episode
+  s.env.reset(9, s.slot());
+  EXPECT_EQ(s.env.step_count(), 0);
+  EXPECT_EQ(s.field("failure"), 0.0f);
   EXPECT_FALSE(s.env.step(still, s.slot()).failed);
   EXPECT_EQ(s.field("failure"), 0.0f);
 }

@@ -1,6 +1,6 @@
 // Random and extreme actions (full-speed bang-bang, NaN and out-of-range values, picks
 // everywhere) never crash the cloth env or leave NaN in its outputs; every failed step is reported
-// and counted, and the env carries on. A larger run is `loom_cloth_bench --policy extreme`
+// and counted, and the batch's auto-reset starts the env's next episode. A larger run is `loom_cloth_bench --policy extreme`
 // (envs/cloth/README.md).
 #include <gtest/gtest.h>
 
@@ -18,7 +18,7 @@ TEST(ClothFoldRobustness, RandomAndExtremeActionsNeverCrash) {
   ClothFoldConfig cfg = ClothFoldConfig::cpu();
   cfg.max_side_sg     = 67;  // small cloths: the debug build stays fast
   const int        num_envs = 2, episodes = 2, steps = 5;
-  Batch<ClothFold> batch(cfg, num_envs);
+  Batch<ClothFold> batch(cfg, num_envs, AutoReset::on_episode_end);
   std::mt19937_64  rng(2024);
   std::uniform_real_distribution<float> u(-1.0f, 1.0f);
   std::vector<float>         actions(static_cast<std::size_t>(num_envs) * 8);
@@ -41,6 +41,9 @@ TEST(ClothFoldRobustness, RandomAndExtremeActionsNeverCrash) {
         reported += batch.failed()[u8];
         const float fail_code = batch.buffers().field<float>("failure")[u8];
         EXPECT_EQ(fail_code != 0.0f, batch.failed()[u8] != 0);
+        if (batch.restarted()[u8]) {
+          EXPECT_EQ(batch.env(i).step_count(), 0);  // a new episode, not a step
+        }
       }
       for (float v : batch.buffers().field<float>("key_point")) ASSERT_TRUE(std::isfinite(v));
       for (float v : batch.buffers().field<float>("normalized_performance")) ASSERT_TRUE(std::isfinite(v));

@@ -18,6 +18,10 @@ class WalkEnv {
   struct Config {
     float limit = 50.0f;
   };
+  struct State {
+    std::mt19937 rng;
+    float        pos = 0.0f;
+  };
   static envs::EnvSpec spec(const Config&) {
     return {.task = "walk", .action_dim = 1, .max_steps = 100,
             .fields = {{.name = "pos", .shape = {1}}, {.name = "pixels", .shape = {2, 2}, .dtype = envs::DType::u8}}};
@@ -31,7 +35,13 @@ class WalkEnv {
   envs::StepOutcome step(std::span<const float> action, const envs::Slot& out) {
     pos_ += action[0] + std::normal_distribution<float>(0.0f, 1.0f)(rng_);
     write(out);
-    return {.reward = -std::abs(pos_), .done = false, .failed = std::abs(pos_) > cfg_.limit};
+    return {.reward = -std::abs(pos_), .terminated = false, .truncated = false, .failed = std::abs(pos_) > cfg_.limit};
+  }
+  State save() const { return {rng_, pos_}; }
+  void  restore(const State& s, const envs::Slot& out) {
+    rng_ = s.rng;
+    pos_ = s.pos;
+    write(out);
   }
 
  private:
