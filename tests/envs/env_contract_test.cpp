@@ -270,6 +270,33 @@ TEST(EnvContract, BatchAutoResetsPushTAfterTruncation) {
   EXPECT_EQ(on.truncated()[0], 0);
 }
 
+// Batch::save/restore: env i back to the saved step, its row rewritten and its flags cleared.
+TEST(EnvContract, BatchRestoresOneEnvAndClearsItsFlags) {
+  PushTConfig cfg;
+  cfg.max_steps = 6;
+  Batch<PushT>               batch(cfg, 2);
+  std::vector<std::uint64_t> seeds{3, 4};
+  runtime::reset_all(batch, seeds);
+  const std::vector<float> a = pushing_targets(3, 6);
+  auto step = [&](int t) {
+    const std::vector<float> both{a[2 * static_cast<std::size_t>(t)], a[2 * static_cast<std::size_t>(t) + 1], 250, 250};
+    runtime::step_all(batch, both);
+    return observe(batch, 0, {.reward     = batch.reward()[0],
+                              .terminated = batch.terminated()[0] != 0,
+                              .truncated  = batch.truncated()[0] != 0,
+                              .failed     = batch.failed()[0] != 0});
+  };
+  for (int t = 0; t < 3; ++t) step(t);
+  const PushT::State saved = batch.save(0);
+  std::vector<std::vector<std::byte>> ref;
+  for (int t = 3; t < 6; ++t) ref.push_back(step(t));
+  ASSERT_EQ(batch.truncated()[0], 1);
+  batch.restore(0, saved);
+  EXPECT_EQ(batch.truncated()[0], 0);
+  EXPECT_EQ(batch.reward()[0], 0.0f);
+  for (int t = 3; t < 6; ++t) EXPECT_EQ(step(t), ref[static_cast<std::size_t>(t - 3)]) << "step " << t + 1;
+}
+
 TEST(EnvContract, BatchAutoResetsAFailedClothFoldWithTheNextEpisodeSeed) {
   ClothFoldConfig cfg = small_cloth();
   cfg.max_speed       = 0.05;  // any real motion is a runaway
