@@ -1,13 +1,8 @@
-# loom_envs: the batched env contract, the envs, and the dataset formats.
+# loom_envs: the batched env contract and the envs. The dataset formats are a library of their
+# own (dataset/, loom_dataset), so the envs link no HDF5.
+add_subdirectory(dataset)
+
 add_library(loom_envs STATIC
-  # datasets
-  dataset/zarr.cpp
-  dataset/numpy_random.cpp
-  dataset/subsets.cpp
-  dataset/episode.cpp
-  dataset/hdf5_util.cpp
-  dataset/hdf5_dataset.cpp
-  dataset/zarr_import.cpp
   # PushT
   pusht/numpy_random.cpp
   pusht/pusht.cpp
@@ -24,7 +19,7 @@ set_source_files_properties(pusht/numpy_random.cpp pusht/pusht.cpp pusht/pusht_r
                             PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
 target_link_libraries(loom_envs
   PUBLIC loom_common Chipmunk::chipmunk
-  PRIVATE Blosc::blosc hdf5::hdf5 nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_videoio
+  PRIVATE nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_videoio
           loom_warnings)
 
 add_subdirectory(cloth)

@@ -42,10 +42,11 @@ class BatchedEnv {
   virtual void                          step(std::span<const float> actions)      = 0;  // [N, action_dim], in parallel
   virtual std::span<const float>        reward() const                            = 0;
   virtual std::span<const std::uint8_t> terminated() const                        = 0;  // task solved / terminal
+  virtual std::span<const std::uint8_t> truncated() const                         = 0;  // the env's time limit
   virtual std::span<const std::uint8_t> failed() const                            = 0;  // numerical failure
 };
 
-template <typename E>
+template <envs::BatchEnv E>
 class BatchOf final : public BatchedEnv {
  public:
   BatchOf(const typename E::Config& cfg, int num_envs) : batch_(cfg, num_envs) {}
@@ -56,7 +57,8 @@ class BatchOf final : public BatchedEnv {
   void                           reset(std::span<const std::uint64_t> seeds) override { reset_all(batch_, seeds); }
   void                           step(std::span<const float> actions) override { step_all(batch_, actions); }
   std::span<const float>         reward() const override { return batch_.reward(); }
-  std::span<const std::uint8_t>  terminated() const override { return batch_.done(); }
+  std::span<const std::uint8_t>  terminated() const override { return batch_.terminated(); }
+  std::span<const std::uint8_t>  truncated() const override { return batch_.truncated(); }
   std::span<const std::uint8_t>  failed() const override { return batch_.failed(); }
 
  private:

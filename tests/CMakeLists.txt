@@ -18,20 +18,20 @@ target_link_libraries(loom_test_util PUBLIC loom_common GTest::gtest PRIVATE loo
 add_dependencies(loom_test_util loom)
 
 # One line per test binary; keep them grouped by folder.
-loom_add_test(common_test SOURCES common/shared_data_test.cpp common/atomic_file_test.cpp
+loom_add_test(common_test SOURCES common/shared_data_test.cpp common/atomic_file_test.cpp common/rng_test.cpp
               LIBS loom_common nlohmann_json::nlohmann_json)
 loom_add_test(common_config_test SOURCES common/config_test.cpp LIBS loom_runtime loom_envs)
 target_compile_definitions(common_config_test PRIVATE LOOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 loom_add_test(cli_test SOURCES tools/cli_test.cpp LIBS loom_common nlohmann_json::nlohmann_json)
-loom_add_test(envs_zarr_test SOURCES envs/zarr_test.cpp LIBS loom_envs)
+loom_add_test(envs_zarr_test SOURCES envs/zarr_test.cpp LIBS loom_envs loom_dataset)
 loom_add_test(runtime_env_pool_test SOURCES runtime/env_pool_test.cpp LIBS loom_runtime)
 loom_add_test(envs_pusht_test SOURCES envs/pusht_random_test.cpp envs/pusht_reward_test.cpp
               envs/pusht_env_test.cpp envs/pusht_replay_test.cpp LIBS loom_envs loom_runtime)
 loom_add_test(tools_env_command_test SOURCES tools/env_command_test.cpp LIBS loom_envs)
-loom_add_test(envs_dataset_subsets_test SOURCES envs/dataset_subsets_test.cpp LIBS loom_envs)
-loom_add_test(envs_dataset_hdf5_test SOURCES envs/dataset_hdf5_test.cpp LIBS loom_envs hdf5::hdf5)
+loom_add_test(envs_dataset_subsets_test SOURCES envs/dataset_subsets_test.cpp LIBS loom_envs loom_dataset)
+loom_add_test(envs_dataset_hdf5_test SOURCES envs/dataset_hdf5_test.cpp LIBS loom_envs loom_dataset hdf5::hdf5)
 loom_add_test(envs_dataset_import_test SOURCES envs/dataset_import_test.cpp
-              LIBS loom_envs Blosc::blosc nlohmann_json::nlohmann_json)
+              LIBS loom_envs loom_dataset Blosc::blosc nlohmann_json::nlohmann_json)
 loom_add_test(runtime_windows_test SOURCES runtime/windows_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(ops_test SOURCES ops/op_harness.cpp ops/golden.cpp ops/conv1d_test.cpp ops/elementwise_test.cpp
               ops/shape_ops_test.cpp LIBS loom_ops nlohmann_json::nlohmann_json)
@@ -65,6 +65,7 @@ loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp envs/cloth_fas
               LIBS loom_cloth SUNDIALS::nvecserial)
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
               envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
+loom_add_test(envs_contract_test SOURCES envs/env_contract_test.cpp LIBS loom_envs loom_runtime)
 loom_add_test(envs_cloth_render_test SOURCES envs/cloth_render_test.cpp LIBS loom_cloth)
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common loom_envs)
 loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where the scripted ClothFold expert loses its score, from `loom_cloth_bench --trace 1` output.
 
-  build/release/envs/cloth/loom_cloth_bench --policy expert --episodes 100 --seed 101 --trace 1 > t.txt
+  build/release/tools/bench/loom_cloth_bench --policy expert --episodes 100 --seed 101 --trace 1 > t.txt
   python3 tools/cloth_expert_phases.py t.txt [more traces ...] [--friction MU]
 
 Per cloth width (dimx, the fold axis): the mean final normalized performance, the initial group

@@ -37,7 +37,7 @@ for f in "$@"; do
   esac
 done
 
-bench=${LOOM_CLOTH_BENCH:-$root/build/release/envs/cloth/loom_cloth_bench}  # the tests pass the debug build's
+bench=${LOOM_CLOTH_BENCH:-$root/build/release/tools/bench/loom_cloth_bench}  # the tests pass the debug build's
 if [[ -z ${LOOM_CLOTH_BENCH:-} && ! -x $bench ]]; then
   (cd "$root" && cmake --preset release >/dev/null && cmake --build --preset release -j2 --target loom_cloth_bench >/dev/null)
 fi

@@ -211,6 +211,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
               e.failed = true;
               done[i]  = true;
             }
+            if (env->truncated()[i]) done[i] = true;  // the env's own time limit (at most max_steps)
             push_obs(i, /*fill_all=*/false);  // drop the oldest step, append the newest
           }
         }

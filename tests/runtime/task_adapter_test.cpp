@@ -29,13 +29,18 @@ class Reach {
   struct Config {
     int max_steps = 40;
   };
+  struct State {
+    float pos[3], goal[3];
+    int   steps;
+  };
   static envs::EnvSpec spec(const Config& c) {
     return {.task = "reach", .action_dim = 3, .max_steps = c.max_steps,
             .fields = {{.name = "pos", .shape = {3}}, {.name = "goal", .shape = {3}}, {.name = "closeness", .shape = {1}}}};
   }
-  explicit Reach(const Config&) {}
+  explicit Reach(const Config& c) : max_steps_(c.max_steps) {}
   void reset(std::uint64_t seed, const envs::Slot& out) {
     graph::Rng rng(seed);
+    steps_ = 0;
     for (int k = 0; k < 3; ++k) pos_[k] = rng.uniform(-1, 1);
     for (int k = 0; k < 3; ++k) goal_[k] = rng.uniform(-1, 1);
     write(out);
@@ -43,7 +48,25 @@ class Reach {
   envs::StepOutcome step(std::span<const float> a, const envs::Slot& out) {
     for (int k = 0; k < 3; ++k) pos_[k] += 0.5f * (a[static_cast<std::size_t>(k)] - pos_[k]);
     const float d = write(out);
-    return {.reward = std::max(0.0f, 1.0f - d), .done = d < 0.05f, .failed = false};
+    ++steps_;
+    envs::StepOutcome o;
+    o.reward     = std::max(0.0f, 1.0f - d);
+    o.terminated = d < 0.05f;
+    o.truncated  = !o.terminated && steps_ >= max_steps_;
+    return o;
+  }
+  State save() const {
+    State s{};
+    std::copy_n(pos_, 3, s.pos);
+    std::copy_n(goal_, 3, s.goal);
+    s.steps = steps_;
+    return s;
+  }
+  void restore(const State& s, const envs::Slot& out) {
+    std::copy_n(s.pos, 3, pos_);
+    std::copy_n(s.goal, 3, goal_);
+    steps_ = s.steps;
+    write(out);
   }
 
  private:
@@ -57,8 +80,11 @@ class Reach {
     out.f32(2)[0] = std::max(0.0f, 1.0f - std::sqrt(d2));
     return std::sqrt(d2);
   }
+  int   max_steps_;
+  int   steps_    = 0;
   float pos_[3] = {}, goal_[3] = {};
 };
+static_assert(envs::BatchEnv<Reach>);
 
 // The adapter: the policy's "state" is the dataset's obs/position then obs/target (6 values), the
 // env's pos then goal; the action is the dataset's "actions" (the one key every loom dataset has).

@@ -15,4 +15,10 @@ add_executable(loom_bench_conv_dnnl bench_conv_dnnl.cpp)
 target_link_libraries(loom_bench_conv_dnnl PRIVATE DNNL::dnnl gomp loom_warnings)
 # Rendering benchmark (Google Benchmark).
 add_executable(loom_render_bench render_bench.cpp)
-target_link_libraries(loom_render_bench PRIVATE loom_envs loom_common benchmark::benchmark loom_warnings)
+target_link_libraries(loom_render_bench PRIVATE loom_envs loom_dataset loom_common benchmark::benchmark loom_warnings)
+# ClothFold: speed, solver work, the expert's scores, stress runs (envs/cloth/README.md), and the
+# line Cholesky against CHOLMOD's supernodal factorization (measured, not adopted).
+add_executable(loom_cloth_bench cloth_bench.cpp)
+target_link_libraries(loom_cloth_bench PRIVATE loom_cloth loom_envs loom_warnings)
+add_executable(loom_cloth_cholmod_bench cholmod_bench.cpp)
+target_link_libraries(loom_cloth_cholmod_bench PRIVATE loom_cloth SuiteSparse::cholmod OpenBLAS::openblas loom_warnings)

@@ -57,10 +57,7 @@ int main(int argc, char** argv) {
   runtime::TbbParallel par(threads);
   graph::Program&      p = step.program();
   graph::Rng           rng(2);
-  for (float& v : p.input(x)) v = rng.normal();
-  for (float& v : p.input(noise)) v = rng.normal();
-  for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
-  for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
+  bench::fill_denoiser_inputs(p, x, noise, cond, t, rng);
 
   const bench::StepTimes st = bench::time_training_steps(step, par, steps);
   bench::print_op_profile(p, par);

@@ -49,10 +49,7 @@ int main(int argc, char** argv) {
   runtime::TbbParallel par(threads);
   graph::Program&      p = step.program();
   graph::Rng           rng(2);
-  for (float& v : p.input(x)) v = rng.normal();
-  for (float& v : p.input(noise)) v = rng.normal();
-  for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
-  for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
+  bench::fill_denoiser_inputs(p, x, noise, cond, t, rng);
 
   const bench::StepTimes st =
       bench::time_training_steps(step, par, steps, [&] { ops::set_dropout_seed(p.input(seed), rng.next_u64()); });

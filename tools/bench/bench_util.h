@@ -14,6 +14,7 @@
 #include "graph/optim.h"
 #include "graph/parallel.h"
 #include "graph/program.h"
+#include "graph/rng.h"
 #include "runtime/train/train_step.h"
 
 namespace loom::bench {
@@ -37,6 +38,16 @@ inline StepTimes time_training_steps(runtime::TrainStep& step, const graph::Para
   }
   std::sort(ms.begin(), ms.end());
   return {ms[ms.size() / 2], ms.front(), ms.back()};
+}
+
+// A denoiser training step's fixed random inputs, as the PyTorch peer draws them: noisy actions
+// and target noise N(0, 1), the condition U(-1, 1), timesteps in [0, 100).
+inline void fill_denoiser_inputs(graph::Program& p, graph::Tensor x, graph::Tensor noise, graph::Tensor cond,
+                                 graph::Tensor t, graph::Rng& rng) {
+  for (float& v : p.input(x)) v = rng.normal();
+  for (float& v : p.input(noise)) v = rng.normal();
+  for (float& v : p.input(cond)) v = rng.uniform(-1, 1);
+  for (float& v : p.input(t)) v = static_cast<float>(rng.below(100));
 }
 
 // Profiles `runs` more runs of the program and prints each op's ms/run and share on stderr.
