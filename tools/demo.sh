@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's main command: install what is needed, build the optimized preset, then run loom's
 # main job: import the real PushT demonstrations, render one to video, train a state-based
-# diffusion policy (the cpu U-Net with configs/pusht_state_demo.json: 4,000 steps at batch 64, AdamW
+# diffusion policy (the cpu preset's U-Net with --set train.lr=3e-4: 4,000 steps at batch 64, AdamW
 # lr 3e-4, 500 warm-up steps, cosine, EMA; about 4 min on 2 cores), evaluate it in batched rollouts
 # on the reference seeds (test mean score 0.803 with DDIM 10; docs/journal/demo_config.md), and plot
 # its training loss. Outputs go to ./out/demo (override with LOOM_DEMO_OUT); LOOM_DEMO_STEPS sets
@@ -29,9 +29,9 @@ echo "== 2/5 render demonstration 0 to an H.264 video"
 "$loom" replay "$zarr" --episode 0 --video "$out/demo0.mp4"
 stage_done
 
-echo "== 3/5 train a state-based diffusion policy (configs/pusht_state_demo.json) on the reference 90-demo split, $steps steps"
+echo "== 3/5 train a state-based diffusion policy (the cpu preset at lr 3e-4) on the reference 90-demo split, $steps steps"
 rm -rf "$out/policy"
-"$loom" train --task pusht --regime state --config configs/pusht_state_demo.json --dataset "$out/pusht.h5" --subset train \
+"$loom" train --task pusht --regime state --config cpu --set train.lr=3e-4 --dataset "$out/pusht.h5" --subset train \
   --steps "$steps" --batch 64 --seed 0 --out "$out/policy"
 stage_done
 
@@ -43,7 +43,7 @@ stage_done
 echo "== 5/5 plot the training loss"
 grep '"loss"' "$out/policy/metrics.jsonl" | sed -E 's/.*"loss":([0-9.eE+-]+).*"step":([0-9]+).*/\2 \1/' > "$out/policy/loss.dat"
 gnuplot -e "set terminal pngcairo size 800,500; set output '$out/loss.png'; set logscale y; \
-  set xlabel 'optimizer step'; set ylabel 'noise-prediction MSE'; set title 'PushT state policy (configs/pusht_state_demo.json)' noenhanced; \
+  set xlabel 'optimizer step'; set ylabel 'noise-prediction MSE'; set title 'PushT state policy (cpu preset, lr 3e-4)' noenhanced; \
   plot '$out/policy/loss.dat' with lines title 'training loss'" 2>/dev/null \
   || gnuplot -e "set terminal png size 800,500; set output '$out/loss.png'; set logscale y; \
   plot '$out/policy/loss.dat' with lines title 'training loss'"
