@@ -17,6 +17,15 @@ namespace loom::runtime {
 
 namespace fs = std::filesystem;
 
+namespace {
+
+template <typename T>
+nlohmann::json or_null(const std::optional<T>& v) {
+  return v ? nlohmann::json(*v) : nlohmann::json(nullptr);
+}
+
+}  // namespace
+
 fs::path study_run_dir(const fs::path& out, const std::string& regime, std::int64_t demos, std::uint64_t seed) {
   return out / regime / ("demos" + std::to_string(demos)) / ("seed" + std::to_string(seed));
 }
@@ -29,8 +38,8 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   const auto reader  = envs::DatasetReader::open(cfg.dataset);
   fs::create_directories(cfg.out);
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
-                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", cfg.steps},
-                          {"batch", cfg.batch}, {"warmup_steps", cfg.warmup_steps}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
+                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
+                          {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
   write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
 
   std::vector<StudyRunStatus> status;
@@ -38,9 +47,9 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   for (const auto& regime : cfg.regimes) {
     auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets);
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
-    if (cfg.steps > 0) train.steps = cfg.steps;
-    if (cfg.batch > 0) train.batch_size = cfg.batch;
-    if (cfg.warmup_steps >= 0) train.warmup_steps = cfg.warmup_steps;
+    if (cfg.steps) train.steps = *cfg.steps;
+    if (cfg.batch) train.batch_size = *cfg.batch;
+    if (cfg.warmup_steps) train.warmup_steps = *cfg.warmup_steps;
     train.eval    = cfg.eval;
     train.threads = threads;
     for (const std::int64_t n : cfg.demos) {

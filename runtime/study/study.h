@@ -8,6 +8,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -23,9 +24,10 @@ struct StudyConfig {
   std::vector<std::uint64_t> seeds   = {0, 1, 2};
   std::string                config  = "cpu";  // preset or JSON file (runtime/train/run_config.h)
   std::vector<std::string>   sets;             // --set assignments on it (each run's config.json has the result)
-  std::int64_t               steps   = 0;      // optimizer steps per run (0 = the config's)
-  int                        batch   = 0;      // 0 = the config's
-  std::int64_t               warmup_steps = -1;  // LR warm-up steps (-1 = the config's)
+  // Overrides of the config's train section; unset = the config's.
+  std::optional<std::int64_t> steps;         // optimizer steps per run
+  std::optional<int>          batch;
+  std::optional<std::int64_t> warmup_steps;  // LR warm-up steps
   // Periodic evals (every = 0: off) and the final evaluation use these settings; the default is
   // DP's protocol (50 test + 6 train episodes, 300 steps, the policy's DDPM 100 steps).
   PeriodicEvalConfig         eval;
