@@ -115,7 +115,7 @@ std::int64_t co_blocks(const Geo& g) {
 // as dot products of W's rows with the input windows (ops::dots_nt): W [Co, Ci*K] is already
 // contiguous along (ci, kk), so nothing packs it, and it streams once per call, which is what a
 // batch-1 denoising step costs (1.3 MB in 62 us vs 143 us through im2col + libxsmm for the 256-
-// channel layers at To = 4, models/bench/bench_dots.cpp). 64 keeps the im2col GEMM from batch 4
+// channel layers at To = 4, tools/bench/bench_dots.cpp). 64 keeps the im2col GEMM from batch 4
 // (To = 16) and wherever Winograd does not serve.
 constexpr std::int64_t kDotMaxCols = 64;
 constexpr std::int64_t kDotRows    = 24;  // output channels per work item: whole 3 x 4 tiles

@@ -295,7 +295,7 @@ bool dot_kernel_available(DotKernel kernel) {
 // OPENBLAS_CORETYPE=Haswell selects); oneDNN's dnnl_sgemm is as fast but mallocs its packing
 // buffer on every call. Eigen takes what libxsmm cannot do (op(B) = B^T, alpha != 1), except
 // op(A) = A^T with a long inner dimension (the Winograd weight gradients of the ResNet's first
-// layers, k = 2,304-7,744 at batch 64), where OpenBLAS runs 1.5x Eigen (models/bench/bench_gemm.cpp,
+// layers, k = 2,304-7,744 at batch 64), where OpenBLAS runs 1.5x Eigen (tools/bench/bench_gemm.cpp,
 // "wino2d_dw"); with shorter k, two threads calling OpenBLAS at once ran the U-Net's weight
 // gradients 2x slower (docs/results.md, "Tenth session").
 GemmBackend gemm_backend_for(bool ta, bool tb, std::int64_t /*m*/, std::int64_t /*n*/, std::int64_t k) {

@@ -15,7 +15,7 @@
 // per-thread buffer, grown to the largest block size seen and then kept (warm-up sizes it).
 //
 // Backends. The default is chosen per shape from measurements on this machine (docs/results.md,
-// "GEMM backends"; models/bench/bench_gemm.cpp reproduces them); sgemm_with() forces one, for
+// "GEMM backends"; tools/bench/bench_gemm.cpp reproduces them); sgemm_with() forces one, for
 // benchmarks and tests. Every backend gives the same result to rounding, not bit for bit, so the
 // choice must depend on the shape alone (it does) for runs to stay reproducible.
 #pragma once
