@@ -5,7 +5,7 @@
 add_library(loom_runtime_core STATIC threads.cpp tbb_parallel.cpp)
 target_link_libraries(loom_runtime_core PUBLIC loom_common loom_graph loom_envs TBB::tbb PRIVATE loom_warnings)
 
-add_library(loom_runtime_data STATIC data/field_batch.cpp data/windows.cpp data/obs_feed.cpp)
+add_library(loom_runtime_data STATIC data/field_batch.cpp data/windows.cpp data/obs_feed.cpp data/normalizers.cpp)
 target_link_libraries(loom_runtime_data PUBLIC loom_runtime_core loom_models loom_dataset PRIVATE loom_warnings)
 
 add_library(loom_runtime_task STATIC task/task.cpp task/task_pusht.cpp)

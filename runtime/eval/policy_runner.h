@@ -13,7 +13,7 @@
 
 #include "models/policy/diffusion_policy.h"
 #include "runtime/data/field_batch.h"
-#include "runtime/train/training_data.h"
+#include "runtime/data/normalizers.h"
 
 namespace loom::runtime {
 

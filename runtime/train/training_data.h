@@ -14,21 +14,10 @@
 #include "models/normalizer.h"
 #include "models/policy/diffusion_policy.h"
 #include "runtime/data/field_batch.h"
-#include "runtime/data/obs_feed.h"
+#include "runtime/data/normalizers.h"
 #include "runtime/task/task.h"
 
 namespace loom::runtime {
-
-// Limits normalizers (DP's default) of the policy's vector inputs by field name, and of the
-// action, saved in the checkpoint config as {"action": ..., "<field>": ...}. Images use DP's fixed
-// range map (runtime/data/obs_feed.h).
-struct PolicyNormalizers {
-  FieldNormalizers        inputs;  // "state", "agent_pos", ...
-  models::FieldNormalizer action;
-  nlohmann::json           to_json() const;
-  // Reads today's format and the earlier {"obs", "action", "agent_pos"} one ("obs" is "state").
-  static PolicyNormalizers from_json(const nlohmann::json& j, const std::string& what);
-};
 
 struct TrainingData {
   FieldBatch                fields;  // the policy inputs and "action", [rows, ...] over all episodes
