@@ -5,7 +5,12 @@
 // recomputed independently; --video an H.264 MP4 of a larger view than the policy's images.
 #include <spdlog/spdlog.h>
 
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
+#include <limits>
+#include <optional>
 #include <random>
 #include <sstream>
 #include <string>
@@ -36,8 +41,21 @@ struct ClothOptions {
   int           video_size = 480;  // px, square
 };
 
-// Rows of 8 normalized actions; an optional header line (anything not starting with a number).
-std::vector<std::array<float, 8>> read_actions(const std::string& path) {
+// A CSV cell as a number: the whole cell (spaces around it allowed) parsed by strtod; nullopt
+// when it is not one.
+std::optional<double> parse_number(const std::string& cell) {
+  const auto lo = cell.find_first_not_of(" \t\r"), hi = cell.find_last_not_of(" \t\r");
+  if (lo == std::string::npos) return std::nullopt;
+  const std::string t = cell.substr(lo, hi - lo + 1);
+  char*             end = nullptr;
+  const double      v   = std::strtod(t.c_str(), &end);
+  if (end != t.c_str() + t.size()) return std::nullopt;
+  return v;
+}
+
+// Rows of 8 normalized actions, at most `horizon` of them; line 1 is a header when its first cell
+// is not a number. Every value must be a finite float.
+std::vector<std::array<float, 8>> read_actions(const std::string& path, int horizon) {
   std::ifstream in(path);
   if (!in) fail("cannot open actions file '{}'", path);
   std::vector<std::array<float, 8>> rows;
@@ -45,29 +63,38 @@ std::vector<std::array<float, 8>> read_actions(const std::string& path) {
   int                               lineno = 0;
   while (std::getline(in, line)) {
     ++lineno;
-    if (line.empty()) continue;
-    if (lineno == 1 && !(std::isdigit(static_cast<unsigned char>(line[0])) || line[0] == '-' || line[0] == '+' || line[0] == '.'))
-      continue;  // header
+    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    if (lineno == 1 && !parse_number(line.substr(0, line.find(',')))) continue;  // header
     std::array<float, 8> a{};
     std::stringstream    ss(line);
     std::string          cell;
     int                  k = 0;
     while (std::getline(ss, cell, ',')) {
       if (k >= 8) fail("{} line {}: expected 8 comma-separated actions, got more", path, lineno);
-      try {
-        std::size_t used = 0;
-        a[static_cast<std::size_t>(k)] = std::stof(cell, &used);
-        if (cell.find_first_not_of(" \t\r", used) != std::string::npos) throw std::invalid_argument(cell);
-      } catch (const std::exception&) {
-        fail("{} line {} column {}: '{}' is not a number", path, lineno, k + 1, cell);
-      }
+      const auto v = parse_number(cell);
+      if (!v) fail("{} line {} column {}: '{}' is not a number", path, lineno, k + 1, cell);
+      if (!std::isfinite(*v)) fail("{} line {} column {}: '{}' is not a finite number", path, lineno, k + 1, cell);
+      if (std::abs(*v) > std::numeric_limits<float>::max())
+        fail("{} line {} column {}: '{}' is outside the float range", path, lineno, k + 1, cell);
+      a[static_cast<std::size_t>(k)] = static_cast<float>(*v);
       ++k;
     }
     if (k != 8) fail("{} line {}: expected 8 comma-separated actions, got {}", path, lineno, k);
     rows.push_back(a);
   }
   if (rows.empty()) fail("actions file '{}' has no rows", path);
+  if (static_cast<int>(rows.size()) > horizon)
+    fail("actions file '{}' has {} rows, but an episode has at most {} steps (the config's horizon)", path, rows.size(),
+         horizon);
   return rows;
+}
+
+// An output path must name a file in an existing directory; checked before the episode runs.
+void check_output_path(const std::string& flag, const std::string& path) {
+  namespace fs = std::filesystem;
+  if (fs::is_directory(path)) fail("{} {}: is a directory; expected a file path", flag, path);
+  const fs::path parent = fs::path(path).parent_path();
+  if (!parent.empty() && !fs::is_directory(parent)) fail("{} {}: directory {} does not exist", flag, path, parent.string());
 }
 
 bool ends_with(const std::string& s, const std::string& suffix) {
@@ -79,6 +106,9 @@ void run_cloth(const ClothOptions& o) {
   const ClothRunConfig run = resolve_cloth_config(o.config, o.resolution, o.expert, o.sets);
   ClothFoldConfig      cfg = run.env;
   if (!o.variations.empty()) cfg.variations = std::make_shared<const VariationSet>(load_variations(o.variations));
+  check_output_path("--out", o.out);
+  if (!o.dump.empty()) check_output_path("--dump", o.dump);
+  if (!o.video.empty()) check_output_path("--video", o.video);
   envs::Batch<ClothFold> batch(cfg, 1);
   ClothFold&             env  = batch.env(0);
   const envs::Slot       slot = batch.buffers().slot(0);
@@ -91,7 +121,7 @@ void run_cloth(const ClothOptions& o) {
   std::vector<std::array<float, 8>>      given;
   int                                    steps = o.steps;
   if (!o.actions.empty()) {
-    given = read_actions(o.actions);
+    given = read_actions(o.actions, cfg.horizon);
     steps = static_cast<int>(given.size());
   }
   const bool dump_h5 = ends_with(o.dump, ".h5");
@@ -167,7 +197,7 @@ void add_cloth_options(CLI::App* cmd, const std::shared_ptr<ClothOptions>& opts)
   cmd->add_option("--config", opts->config, "ClothFold config: a file or preset (cpu, softgym) with 'env' and 'expert'")->excludes(res);
   cmd->add_option("--set", opts->sets, "Override one config value, KEY.PATH=VALUE (e.g. env.physics.bend_k=0.2); repeatable")
       ->allow_extra_args(false);
-  cmd->add_option("--seed", opts->seed, "Episode seed")->capture_default_str();
+  cmd->add_option("--seed", opts->seed, "Episode seed")->check(seed_u64())->capture_default_str();
   cmd->add_option("--policy", opts->policy, "random, expert or still")->check(CLI::IsMember({"random", "expert", "still"}))->capture_default_str();
   cmd->add_option("--expert", opts->expert,
                   "With --policy expert: gentle (half-speed lift) or dmfd (the reference expert) (default: the config's; presets: gentle)")

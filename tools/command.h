@@ -10,6 +10,7 @@
 #include <CLI/CLI.hpp>
 
 #include <functional>
+#include <string>
 
 namespace loom::tools {
 
@@ -20,6 +21,18 @@ using RunFn = std::function<void()>;
 struct ExitCode {
   int code;
 };
+
+// A validator for a uint64 seed flag: decimal digits only, at most 2^64 - 1 (CLI11's own
+// conversion wraps "-1" and takes "1e23" through a double).
+inline CLI::Validator seed_u64() {
+  return CLI::Validator(
+      [](std::string& s) -> std::string {
+        const bool digits = !s.empty() && s.find_first_not_of("0123456789") == std::string::npos;
+        const bool fits   = digits && (s.size() < 20 || (s.size() == 20 && s <= "18446744073709551615"));
+        return fits ? std::string() : "expected a whole number from 0 to 18446744073709551615, got '" + s + "'";
+      },
+      "UINT64");
+}
 
 RunFn add_info_command(CLI::App& root);
 RunFn add_env_command(CLI::App& root);      // env pusht

@@ -50,7 +50,13 @@ struct DemosOptions {
 void run_demos(const DemosOptions& o) {
   using namespace envs::cloth;
   LOOM_CHECK(o.task == "clothfold", "--task: only 'clothfold' has a scripted expert, got '{}'", o.task);
-  const int V = o.variations > 0 ? o.variations : std::max(1, (o.episodes + 7) / 8);  // D:V = 8:1 by default
+  // Default: the fewest variations whose training split (80 %, SoftGym's) holds ceil(D / 8) of them,
+  // the seed's 8 demonstrations per training variation (D = 8: 2 variations, 1 for training).
+  int V = o.variations;
+  if (V == 0) {
+    const int train_needed = (o.episodes + 7) / 8;
+    for (V = train_needed; V * 8 / 10 < train_needed;) ++V;
+  }
   const ClothRunConfig run = resolve_cloth_config(o.config, o.resolution, o.expert, o.sets);
   ClothFoldConfig      cfg = run.env;
   if (o.images) cfg.image_size = *o.images;
@@ -176,8 +182,8 @@ RunFn add_demos_command(CLI::App& root) {
   auto* cmd = root.add_subcommand("demos", "Scripted-expert demonstrations to a loom HDF5 dataset");
   cmd->add_option("--task", o->task, "Task (clothfold)")->check(CLI::IsMember({"clothfold"}))->capture_default_str();
   cmd->add_option("--episodes", o->episodes, "Demonstrations D")->check(CLI::Range(1, 1000000))->capture_default_str();
-  cmd->add_option("--variations", o->variations, "Cached initial states V (default: D / 8)")->check(CLI::Range(0, 100000));
-  cmd->add_option("--seed", o->seed, "Seed of the variation set and of the demos")->capture_default_str();
+  cmd->add_option("--variations", o->variations, "Cached initial states V (default: the fewest whose 80 % training split holds D / 8)")->check(CLI::Range(0, 100000));
+  cmd->add_option("--seed", o->seed, "Seed of the variation set and of the demos")->check(seed_u64())->capture_default_str();
   cmd->add_option("--images", o->images, "Also store obs/image [S, S, 3] (e.g. 32 as DMfD, 128)")->check(CLI::Range(0, 512));
   cmd->add_option("--expert", o->expert,
                   "gentle (DMfD's expert lifting at half speed) or dmfd (the reference expert) (default: the config's; presets: gentle)")

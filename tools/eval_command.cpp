@@ -121,6 +121,7 @@ void run_eval(const EvalOptions& opts) {
   }
   std::printf("test  mean score %.3f  success %.1f%% (%d episodes)\n", r.test_mean_score, 100 * r.test_success_rate, o.test_episodes);
   std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.train_episodes);
+  std::printf("failed episodes %d (the env failed numerically; scored up to the failure)\n", r.failed_episodes);
   std::printf("evaluation took %.1f s\n", r.seconds);
   if (!opts.out.empty()) {
     std::filesystem::create_directories(opts.out);

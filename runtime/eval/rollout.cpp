@@ -22,7 +22,7 @@ nlohmann::json EvalResult::to_json() const {
   }
   return {{"test_mean_score", test_mean_score}, {"test_success_rate", test_success_rate},
           {"train_mean_score", train_mean_score}, {"train_success_rate", train_success_rate},
-          {"seconds", seconds}, {"episodes", eps}};
+          {"failed_episodes", failed_episodes}, {"seconds", seconds}, {"episodes", eps}};
 }
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options) {
@@ -226,6 +226,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   double ts = 0, tsucc = 0, rs = 0, rsucc = 0;
   int    nt = 0, nr = 0;
   for (const auto& e : r.episodes) {
+    r.failed_episodes += e.failed;
     if (e.test) { ts += e.score; tsucc += e.success; ++nt; }
     else { rs += e.score; rsucc += e.success; ++nr; }
   }

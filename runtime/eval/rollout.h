@@ -49,6 +49,7 @@ struct EpisodeResult {
 struct EvalResult {
   std::vector<EpisodeResult> episodes;  // test seeds first, then train seeds
   double test_mean_score = 0, test_success_rate = 0, train_mean_score = 0, train_success_rate = 0;
+  int    failed_episodes = 0;  // episodes whose env failed numerically (scored up to the failure)
   double seconds = 0;
   nlohmann::json to_json() const;
 };

@@ -60,7 +60,7 @@ nlohmann::json evaluate_checkpoint(const Task& task, const fs::path& checkpoint,
   const auto r = evaluate_checkpoint_episodes(task, checkpoint, cfg, threads);
   return {{"test_mean_score", r.test_mean_score},   {"test_success", r.test_success_rate},
           {"train_mean_score", r.train_mean_score}, {"train_success", r.train_success_rate},
-          {"seconds", r.seconds}};
+          {"failed_episodes", r.failed_episodes},   {"seconds", r.seconds}};
 }
 
 double best_eval_score(const fs::path& metrics) {
@@ -88,7 +88,7 @@ nlohmann::json run_eval_point(const Task& task, const fs::path& run_dir, std::in
   const auto     full = evaluate_checkpoint_episodes(task, ckpt, cfg, threads);
   const nlohmann::json e = {{"test_mean_score", full.test_mean_score}, {"test_success", full.test_success_rate},
                             {"train_mean_score", full.train_mean_score}, {"train_success", full.train_success_rate},
-                            {"seconds", full.seconds}};
+                            {"failed_episodes", full.failed_episodes}, {"seconds", full.seconds}};
   auto per_episode        = full.to_json();
   per_episode["settings"] = cfg.to_json();
   write_file_atomically(fs::path(ckpt).replace_extension(".eval.json"), per_episode.dump(2) + "\n");

@@ -45,7 +45,8 @@ struct Task;
 // counts and steps from cfg, seeds from the protocol's first test and train seeds).
 EvalResult evaluate_checkpoint_episodes(const Task& task, const std::filesystem::path& checkpoint,
                                         const PeriodicEvalConfig& cfg, int threads);
-// The same, summarized: {"test_mean_score", "test_success", "train_mean_score", "train_success", "seconds"}.
+// The same, summarized: {"test_mean_score", "test_success", "train_mean_score", "train_success",
+// "failed_episodes", "seconds"}.
 nlohmann::json evaluate_checkpoint(const Task& task, const std::filesystem::path& checkpoint,
                                    const PeriodicEvalConfig& cfg, int threads);
 

@@ -46,6 +46,11 @@ class Reach {
     write(out);
   }
   envs::StepOutcome step(std::span<const float> a, const envs::Slot& out) {
+    if (!std::isfinite(a[0] + a[1] + a[2])) {  // a numerical failure: the state stays the last good one
+      envs::StepOutcome f;
+      f.failed = true;
+      return f;
+    }
     for (int k = 0; k < 3; ++k) pos_[k] += 0.5f * (a[static_cast<std::size_t>(k)] - pos_[k]);
     const float d = write(out);
     ++steps_;
@@ -231,6 +236,27 @@ TEST(TaskAdapter, SyntheticTaskTrainsResumesAndEvaluates) {
   }};
   const auto still = evaluate(task, task.protocol, hold);
   EXPECT_GT(trained_score, still.test_mean_score + 0.1);
+}
+
+// An env that fails ends its episode there: flagged, counted, scored up to the failure; the others
+// go on.
+TEST(TaskAdapter, FailedEpisodesEndAndAreCounted) {
+  const Task         task = reach_task();
+  const ActionSource nan_for_env0{2, 8, {"state"}, [](const FieldBatch& obs, std::span<float> actions, std::uint64_t call) {
+    const auto s = obs.f32("state");
+    for (std::size_t i = 0; i < actions.size() / 24; ++i)
+      for (int k = 0; k < 8; ++k)
+        for (int d = 0; d < 3; ++d)  // command the goal: every episode but env 0 (NaN from the start) reaches it
+          actions[(i * 8 + static_cast<std::size_t>(k)) * 3 + static_cast<std::size_t>(d)] =
+              i == 0 && call == 0 ? std::nanf("") : s[(i * 2 + 1) * 6 + 3 + static_cast<std::size_t>(d)];
+  }};
+  const auto r = evaluate(task, task.protocol, nan_for_env0);
+  EXPECT_EQ(r.failed_episodes, 1);
+  EXPECT_TRUE(r.episodes[0].failed);
+  EXPECT_FALSE(r.episodes[0].success);
+  EXPECT_EQ(r.episodes[0].steps, 1);  // the failed step ended it
+  for (std::size_t i = 1; i < r.episodes.size(); ++i) EXPECT_FALSE(r.episodes[i].failed) << i;
+  EXPECT_EQ(r.to_json().at("failed_episodes"), 1);
 }
 
 TEST(TaskAdapter, MismatchedFieldsAreClearErrors) {

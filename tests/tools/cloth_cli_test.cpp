@@ -153,5 +153,88 @@ TEST(ClothCli, BadPolicyIsAUsageError) {
   }
 }
 
+
+// --- the CLI edges of issue 24 ---------------------------------------------------------------
+
+std::string write_actions(const std::filesystem::path& dir, const std::string& name, const std::string& text) {
+  const auto p = dir / name;
+  std::ofstream(p) << text;
+  return p.string();
+}
+
+int csv_rows(const std::filesystem::path& p) {  // data rows of a per-step CSV (the header left out)
+  std::ifstream in(p);
+  std::string   line;
+  int           n = -1;
+  while (std::getline(in, line)) n += !line.empty();
+  return n;
+}
+
+TEST(ClothCli, ActionsCsvFirstRowIsDataUnlessItsFirstCellIsNotANumber) {
+  const auto dir = test::scratch_dir();
+  const std::string row = "0.1,0,0,0,0,0,0,0\n";
+  // A first row with a leading space, a tiny value or a header: two, two and one action rows.
+  for (const auto& [text, steps] : std::vector<std::pair<std::string, int>>{
+           {" 0.1,0,0,0,0,0,0,0\n" + row, 2}, {"1e-50,0,0,0,0,0,0,0\n" + row, 2}, {"a0,a1,a2,a3,a4,a5,a6,a7\n" + row, 1}}) {
+    const auto out = dir / "out.csv";
+    const auto r   = test::run_loom({"env", "clothfold", "--seed", "1", "--actions", write_actions(dir, "a.csv", text),
+                                     "--out", out.string()});
+    ASSERT_EQ(r.exit_code, 0) << text << r.err;
+    EXPECT_EQ(csv_rows(out), steps) << text;  // one row per action
+  }
+  // Non-finite or out-of-range values are errors naming the cell, never a header.
+  for (const auto& [text, why] : std::vector<std::pair<std::string, std::string>>{
+           {"nan,0,0,0,0,0,0,0\n" + row, "'nan' is not a finite number"},
+           {"inf,0,0,0,0,0,0,0\n", "'inf' is not a finite number"},
+           {row + "0,1e39,0,0,0,0,0,0\n", "column 2: '1e39' is outside the float range"}}) {
+    const auto r = test::run_loom({"env", "clothfold", "--seed", "1", "--actions", write_actions(dir, "b.csv", text),
+                                   "--out", (dir / "o.csv").string()});
+    EXPECT_EQ(r.exit_code, 1) << text;
+    EXPECT_NE(r.err.find(why), std::string::npos) << r.err;
+  }
+}
+
+TEST(ClothCli, MoreActionRowsThanTheHorizonAreAnError) {
+  const auto dir = test::scratch_dir();
+  std::string text;
+  for (int i = 0; i < 101; ++i) text += "0,0,0,0,0,0,0,0\n";
+  const auto r = test::run_loom({"env", "clothfold", "--seed", "1", "--actions", write_actions(dir, "long.csv", text),
+                                 "--out", (dir / "o.csv").string()});
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.err.find("has 101 rows, but an episode has at most 100 steps"), std::string::npos) << r.err;
+  EXPECT_FALSE(std::filesystem::exists(dir / "o.csv"));
+}
+
+TEST(ClothCli, SeedsOutsideUint64AreUsageErrors) {
+  for (const char* cmd : {"cloth", "demos"})
+    for (const char* seed : {"-1", "18446744073709551616", "1e23", "0x10"}) {
+      const auto r = test::run_loom({cmd, "--seed", seed, "--out", "x.csv"});
+      EXPECT_EQ(r.exit_code, 2) << cmd << " --seed " << seed;
+      EXPECT_NE(r.err.find("--seed"), std::string::npos) << r.err;
+    }
+}
+
+TEST(ClothCli, DumpToADirectoryFailsBeforeTheEpisodeRuns) {
+  const auto dir = test::scratch_dir();
+  const auto r   = test::run_loom({"env", "clothfold", "--seed", "1", "--steps", "100", "--policy", "random", "--dump",
+                                   dir.string(), "--out", (dir / "o.csv").string()});
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.err.find("is a directory"), std::string::npos) << r.err;
+  EXPECT_FALSE(std::filesystem::exists(dir / "o.csv"));  // nothing ran
+  const auto m = test::run_loom({"env", "clothfold", "--seed", "1", "--out", (dir / "no/such/dir/o.csv").string()});
+  EXPECT_EQ(m.exit_code, 1);
+  EXPECT_NE(m.err.find("does not exist"), std::string::npos) << m.err;
+}
+
+// `loom demos` with its default variation count: D = 8 demos over 2 variations (1 for training).
+TEST(ClothCli, DemosDefaultVariationsLeaveATrainingSplit) {
+  const auto dir = test::scratch_dir();
+  const auto r   = test::run_loom({"demos", "--task", "clothfold", "--horizon", "2", "--out", (dir / "d.h5").string()});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto reader = envs::DatasetReader::open(dir / "d.h5");
+  EXPECT_EQ(reader.demos().size(), 8u);
+  EXPECT_NE(reader.info().env_args.find(R"("variations":2)"), std::string::npos) << reader.info().env_args;
+}
+
 }  // namespace
 }  // namespace loom
