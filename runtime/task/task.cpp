@@ -1,6 +1,7 @@
 #include "runtime/task/task.h"
 
 #include <algorithm>
+#include <map>
 
 #include "common/error.h"
 
@@ -77,43 +78,51 @@ std::vector<std::string> env_fields(const Task& t, const std::vector<std::string
 }
 
 FieldBatch dataset_fields(const Task& t, const envs::Dataset& ds, const std::vector<std::string>& inputs) {
+  std::map<std::string, envs::Array> joined;  // each dataset array concatenated once, however many inputs slice it
+  auto concat = [&](const std::string& key) -> const envs::Array& {
+    auto it = joined.find(key);
+    if (it == joined.end()) it = joined.emplace(key, ds.concat(key)).first;
+    return it->second;
+  };
   FieldBatch out;
   for (const auto& name : inputs) {
     const auto& in = t.input(name);
     if (in.dataset.empty()) fail("task {}: policy input '{}' has no dataset source", t.name, name);
-    std::vector<envs::Array> parts;
-    for (const auto& s : in.dataset) parts.push_back(ds.concat(s.key));
     const auto& first = in.dataset.front();
-    if (in.dataset.size() == 1 && first.begin == 0 && first.count < 0) {  // the whole array (images)
-      out.set(name, std::move(parts.front()));
+    if (in.dataset.size() == 1 && first.begin == 0 && first.count < 0) {  // the whole array (images): no copy
+      out.set(name, ds.concat(first.key));
       continue;
     }
     // A vector input: float32 slices of each row, concatenated.
-    std::int64_t width = 0;
-    for (std::size_t k = 0; k < parts.size(); ++k) {
-      if (parts[k].dtype() != envs::DType::f32)
-        fail("task {}: input '{}' slices '{}', which is {} (only float32 arrays are sliced)", t.name, name,
-             in.dataset[k].key, envs::dtype_name(parts[k].dtype()));
-      width += slice_count(in.dataset[k], static_cast<std::int64_t>(parts[k].row_elements()), t.name);
+    struct Part {
+      const envs::Array* array;
+      std::size_t        row, begin, count;
+    };
+    std::vector<Part> parts;
+    std::size_t       width = 0;
+    for (const auto& s : in.dataset) {
+      const envs::Array& a = concat(s.key);
+      if (a.dtype() != envs::DType::f32)
+        fail("task {}: input '{}' slices '{}', which is {} (only float32 arrays are sliced)", t.name, name, s.key,
+             envs::dtype_name(a.dtype()));
+      if (a.rows() != concat(first.key).rows())
+        fail("task {}: input '{}' joins '{}' ({} rows) and '{}' ({} rows)", t.name, name, first.key,
+             concat(first.key).rows(), s.key, a.rows());
+      const auto n = static_cast<std::size_t>(slice_count(s, static_cast<std::int64_t>(a.row_elements()), t.name));
+      parts.push_back({&a, a.row_elements(), static_cast<std::size_t>(s.begin), n});
+      width += n;
     }
-    const auto rows = static_cast<std::size_t>(parts.front().rows());
-    for (std::size_t k = 1; k < parts.size(); ++k)
-      if (parts[k].rows() != parts.front().rows())
-        fail("task {}: input '{}' joins '{}' ({} rows) and '{}' ({} rows)", t.name, name, in.dataset[0].key,
-             parts.front().rows(), in.dataset[k].key, parts[k].rows());
-    std::vector<float> v(rows * static_cast<std::size_t>(width));
+    const auto         rows = static_cast<std::size_t>(concat(first.key).rows());
+    std::vector<float> v(rows * width);
     std::size_t        at = 0;
-    for (std::size_t k = 0; k < parts.size(); ++k) {
-      const auto& s   = in.dataset[k];
-      const auto  row = parts[k].row_elements();
-      const auto  n   = static_cast<std::size_t>(slice_count(s, static_cast<std::int64_t>(row), t.name));
-      const auto  src = parts[k].f32();
+    for (const Part& p : parts) {
+      const auto src = p.array->f32();
       for (std::size_t r = 0; r < rows; ++r)
-        std::copy_n(src.begin() + static_cast<std::ptrdiff_t>(r * row + static_cast<std::size_t>(s.begin)), n,
-                    v.begin() + static_cast<std::ptrdiff_t>(r * static_cast<std::size_t>(width) + at));
-      at += n;
+        std::copy_n(src.begin() + static_cast<std::ptrdiff_t>(r * p.row + p.begin), p.count,
+                    v.begin() + static_cast<std::ptrdiff_t>(r * width + at));
+      at += p.count;
     }
-    out.set(name, envs::Array::f32({static_cast<std::int64_t>(rows), width}, std::move(v)));
+    out.set(name, envs::Array::f32({static_cast<std::int64_t>(rows), static_cast<std::int64_t>(width)}, std::move(v)));
   }
   return out;
 }

@@ -55,12 +55,20 @@ EvalResult evaluate_checkpoint_episodes(const Task& task, const fs::path& checkp
   return evaluate(task, protocol, policy, options);
 }
 
-nlohmann::json evaluate_checkpoint(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
-                                   int threads) {
-  const auto r = evaluate_checkpoint_episodes(task, checkpoint, cfg, threads);
+namespace {
+
+// The metrics line's summary of an evaluation.
+nlohmann::json summary(const EvalResult& r) {
   return {{"test_mean_score", r.test_mean_score},   {"test_success", r.test_success_rate},
           {"train_mean_score", r.train_mean_score}, {"train_success", r.train_success_rate},
           {"failed_episodes", r.failed_episodes},   {"seconds", r.seconds}};
+}
+
+}  // namespace
+
+nlohmann::json evaluate_checkpoint(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
+                                   int threads) {
+  return summary(evaluate_checkpoint_episodes(task, checkpoint, cfg, threads));
 }
 
 double best_eval_score(const fs::path& metrics) {
@@ -86,9 +94,7 @@ nlohmann::json run_eval_point(const Task& task, const fs::path& run_dir, std::in
                               int threads, double& best_so_far) {
   const fs::path ckpt = eval_checkpoint_path(run_dir, step);
   const auto     full = evaluate_checkpoint_episodes(task, ckpt, cfg, threads);
-  const nlohmann::json e = {{"test_mean_score", full.test_mean_score}, {"test_success", full.test_success_rate},
-                            {"train_mean_score", full.train_mean_score}, {"train_success", full.train_success_rate},
-                            {"failed_episodes", full.failed_episodes}, {"seconds", full.seconds}};
+  const nlohmann::json e    = summary(full);
   auto per_episode        = full.to_json();
   per_episode["settings"] = cfg.to_json();
   write_file_atomically(fs::path(ckpt).replace_extension(".eval.json"), per_episode.dump(2) + "\n");

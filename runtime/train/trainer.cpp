@@ -3,11 +3,8 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
-#include <fstream>
-#include <numeric>
-#include <sstream>
+#include <cmath>
 
-#include "common/atomic_file.h"
 #include "common/error.h"
 #include "graph/checkpoint.h"
 #include "graph/program.h"
@@ -40,8 +37,8 @@ std::vector<std::pair<std::string, double>> weight_decay_groups(graph::Graph& g,
 
 namespace {
 
-// The run's data fields with the normalizers applied once (actions; observations are normalized
-// per batch by the feeder, as they also arrive raw from envs at inference).
+// The training data holds every field the regime reads, actions of the policy's width, and as many
+// rows as its episodes end at.
 void check_data(const models::PolicyConfig& policy, const TrainingData& data) {
   for (const auto& name : training_inputs(policy))
     if (!data.fields.has(name)) fail("the {} regime trains on field '{}', but the training data has none", policy.regime, name);
