@@ -18,8 +18,9 @@
 // from its own seed, so results are identical at any thread count.
 //
 // A step ends the episode when it reports terminated (the task's own end), truncated (the
-// episode reached spec.max_steps without terminating) or failed (numerical failure; the env's
-// fields keep its last good state). An env never starts another episode by itself: the caller
+// episode reached spec.max_steps without terminating) or failed (numerical failure, reported with
+// truncated: the episode was cut short, not ended by the task; the env's fields keep its last
+// good state). An env never starts another episode by itself: the caller
 // resets it, or Batch<E> does under AutoReset::on_episode_end, with the seed episode_seed() gives.
 // restore() followed by the same actions reproduces the uninterrupted run bit for bit, in a fresh
 // env or in one that has stepped elsewhere since.
@@ -68,8 +69,8 @@ struct EnvSpec {
 struct StepOutcome {
   float reward     = 0.0f;
   bool  terminated = false;  // task success / terminal state: the episode ended on its own
-  bool  truncated  = false;  // the time limit (EnvSpec::max_steps) reached without terminating
-  bool  failed     = false;  // numerical failure (NaN, solver error): the episode cannot go on
+  bool  truncated  = false;  // cut short without terminating: the time limit (EnvSpec::max_steps), or a failure
+  bool  failed     = false;  // numerical failure (NaN, solver error): the episode cannot go on (truncated too)
   bool  episode_ended() const { return terminated || truncated || failed; }
 };
 

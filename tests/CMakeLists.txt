@@ -64,7 +64,8 @@ target_compile_definitions(models_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE
 loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp envs/cloth_fast_nvector_test.cpp
               LIBS loom_cloth SUNDIALS::nvecserial)
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
-              envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
+              envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp envs/cloth_projection_test.cpp
+              LIBS loom_cloth loom_runtime)
 loom_add_test(envs_contract_test SOURCES envs/env_contract_test.cpp LIBS loom_envs loom_runtime)
 loom_add_test(envs_cloth_render_test SOURCES envs/cloth_render_test.cpp LIBS loom_cloth)
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common loom_envs loom_dataset)

@@ -163,7 +163,10 @@ void run_cloth(const ClothOptions& o) {
     else if (o.policy == "random") for (float& v : a) v = u(rng);
     const envs::StepOutcome r = env.step(a, slot);
     stepped                   = t;
-    if (r.failed) spdlog::warn("step {}: failure ({}): the episode ends here", t, env.last_failure());
+    if (r.failed)
+      spdlog::warn("step {}: {} failure ({}): the episode ends here", t,
+                   envs::cloth::failure_name(static_cast<envs::cloth::Failure>(batch.buffers().field<float>("failure")[0])),
+                   env.last_failure());
     csv += fmt::format("{},{:.9g},{:.9g},{:.9g},{},{}\n", t, batch.buffers().field<float>("normalized_performance")[0],
                        batch.buffers().field<float>("performance")[0], r.reward, r.failed ? 1 : 0,
                        batch.buffers().field<float>("failure")[0]);

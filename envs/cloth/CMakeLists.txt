@@ -1,6 +1,8 @@
 # loom_cloth: the ClothFold simulator (SUNDIALS CVODE), task, metric and variations.
 add_library(loom_cloth STATIC
   cloth_model.cpp
+  cloth_mesh.cpp
+  cloth_projection.cpp
   cloth_sundials.cpp
   fast_nvector.cpp
   line_cholesky.cpp

@@ -91,6 +91,17 @@ const config::Table<IntegratorConfig>& config_table(const IntegratorConfig*) {
   });
 }
 
+const config::Table<ProjectionConfig>& config_table(const ProjectionConfig*) {
+  using C = ProjectionConfig;
+  return config::make_table<C>([](config::Table<C>& t) {
+    t.field("enabled", &C::enabled, "repair floor penetration and pass-through after every frame");
+    t.field("floor_min", &C::floor_min, "m, the lowest a particle may be after a frame");
+    t.field("thickness", &C::thickness, "x self_distance, vertex-triangle separation restored").check(non_negative, ">= 0");
+    t.field("exclude", &C::exclude, "cells: a particle's own neighbourhood, never tested").check(non_negative, ">= 0");
+    t.field("iterations", &C::iterations, "correction sweeps per state").check(positive, ">= 1");
+  });
+}
+
 const config::Table<ClothCamera>& config_table(const ClothCamera*) {
   using C = ClothCamera;
   return config::make_table<C>([](config::Table<C>& t) {
@@ -122,6 +133,7 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("spacing", &C::spacing, "m between grid neighbours").check(positive, "> 0");
     t.field("physics", &C::physics);
     t.field("integrator", &C::integrator);
+    t.field("projection", &C::projection);
     t.field("horizon", &C::horizon, "env steps per episode").check(positive, ">= 1");
     t.field("action_repeat", &C::action_repeat, "frames per env step").check(positive, ">= 1");
     t.field("frame_dt", &C::frame_dt, "s per frame").check(positive, "> 0");

@@ -89,6 +89,9 @@ void ClothFold::build_sim(int dimx, int dimy) {
   integ_.reset();
   model_  = std::make_unique<ClothModel>(dimx, dimy, cfg_.spacing, cfg_.physics);
   integ_  = std::make_unique<ClothIntegrator>(*model_, cfg_.integrator);
+  projector_ = std::make_unique<ContactProjector>(dimx, dimy, model_->self_distance(), cfg_.projection);
+  if (cfg_.projection.enabled && integ_->projects_inside())
+    integ_->set_projection([this](Eigen::Ref<Eigen::VectorXd> y) { return project_state(y); });
   groups_ = fold_groups(dimx, dimy);
 }
 
@@ -158,8 +161,11 @@ void ClothFold::reset_to(int dimx, int dimy, const Eigen::VectorXd& x0, const Sl
 
   // One frame with the pickers in place, then record the initial state (SoftGym _reset).
   Failure why = Failure::none;
+  held_clamped_ = false;
   stage_contacts();
-  if (!stage_solve(why, integ_->time() + cfg_.frame_dt) || !stage_check(why)) {
+  if (stage_solve(why, integ_->time() + cfg_.frame_dt) && stage_check(why)) {
+    stage_project();
+  } else {
     // a settled variation cannot fail here unless the config is broken: start from it unmoved
     y.head(3 * n) = x0;
     y.tail(3 * n).setZero();
@@ -211,6 +217,7 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
   std::array<std::int32_t, 2>   kin{};
   std::array<Eigen::Vector3d, 2> kin_vel;
   std::size_t                   nk = 0;
+  bool                          clamped = false;
   auto                          v  = integ_->state().tail(3 * n);
   for (int i = 0; i < 2; ++i) {
     const auto u = static_cast<std::size_t>(i);
@@ -218,7 +225,14 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
     if (held_[u] < 0) continue;
     kin[nk]     = held_[u];
     kin_vel[nk] = picker_vel_[u];
-    v.segment<3>(3 * held_[u]) = picker_vel_[u];
+    // the floor holds for held particles too: one picked from below the picker's centre would
+    // otherwise be pressed into the ground when the picker descends (it slides up the picker)
+    const double y_held = integ_->state()[3 * held_[u] + 1];
+    if (cfg_.projection.enabled && y_held + kin_vel[nk].y() * cfg_.frame_dt < cfg_.projection.floor_min) {
+      kin_vel[nk].y() = (cfg_.projection.floor_min - y_held) / cfg_.frame_dt;
+      clamped         = true;
+    }
+    v.segment<3>(3 * held_[u]) = kin_vel[nk];
     ++nk;
   }
   model_->set_kinematic({kin.data(), nk}, {kin_vel.data(), nk});
@@ -231,7 +245,11 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
   picker_          = target;
   // A state discontinuity (restart CVODE) only if the held set changes; a new picker velocity only
   // kinks the prescribed motions in time (no step straddles it: see step()).
-  bool changed = held_ != held_before;
+  // A clamped held velocity differs from the picker's, so it may change at any frame: restart at
+  // the frames where a clamp starts, goes on or ends.
+  bool changed = held_ != held_before || clamped || held_clamped_;
+  if (clamped) ++projection_totals_.held_floor_clamps;
+  held_clamped_ = clamped;
   if (cfg_.frame_stops)
     for (std::size_t u = 0; u < 2; ++u) changed = changed || (held_[u] >= 0 && picker_vel_[u] != vel_before[u]);
   return changed;
@@ -240,7 +258,17 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
 // Stage 2: self-collision candidates (margin: half the contact distance) and ground friction
 // anchors for this frame.
 void ClothFold::stage_contacts() {
-  model_->begin_frame(positions());
+  frame_start_x_ = positions();
+  if (!cfg_.projection.enabled) {
+    model_->begin_frame(frame_start_x_);
+    return;
+  }
+  // with the projection, the pairs' margin covers two particles approaching each other at twice
+  // the fastest speed now for the frame (the default half self distance misses fast layers)
+  const auto   v    = integ_->state().tail(3 * model_->num_particles());
+  const double vmax = std::sqrt(3.0) * max_abs(v);
+  model_->begin_frame(frame_start_x_, 4.0 * vmax * cfg_.frame_dt);
+  projector_->begin_frame(frame_start_x_, v, cfg_.frame_dt, model_->self_pairs());
 }
 
 // Stage 3: one frame of implicit integration.
@@ -278,6 +306,31 @@ bool ClothFold::stage_check(Failure& why) {
   return true;
 }
 
+// The floor and pass-through repair (cloth_projection.h) of a state y [6n] against the positions
+// at the current frame's start (the last state known to be repaired). CVODE calls it after every
+// internal step; the sides of the pairs come from the frame's start, so a rejected and retried
+// step sees the same reference.
+bool ClothFold::project_state(Eigen::Ref<Eigen::VectorXd> y) {
+  ++projection_totals_.calls;
+  const std::int64_t n = model_->num_particles();
+  fixed_.assign(static_cast<std::size_t>(n), 0);
+  for (std::int32_t p : model_->kinematic()) fixed_[static_cast<std::size_t>(p)] = 1;
+  const ProjectionStats st = projector_->project(y, fixed_);
+  if (!st.changed()) return false;
+  ++projection_totals_.corrected;
+  projection_totals_.crossings += st.crossings;
+  projection_totals_.proximity += st.proximity;
+  projection_totals_.floor += st.floor;
+  return true;
+}
+
+// Stage 5, for a solver without an internal projection hook (arkode_euler): repair the frame's
+// end state and restart (no history to lose for a one-step method).
+void ClothFold::stage_project() {
+  if (!cfg_.projection.enabled || integ_->projects_inside()) return;
+  if (project_state(integ_->state())) integ_->restart(integ_->time());
+}
+
 StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
   LOOM_CHECK(action.size() == kActionDim, "ClothFold action must have {} values, got {}", kActionDim, action.size());
   // Normalized [-1, 1] -> raw (SoftGym NormalizedEnv): clip; NaN counts as 0 (never poisons the sim).
@@ -292,7 +345,7 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
 
   if (episode_failure_ != Failure::none) {  // the episode is over: nothing moves
     write_fields(out, episode_failure_);
-    return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
+    return {.reward = 0.0f, .terminated = false, .truncated = true, .failed = true};
   }
   good_y_          = integ_->state();
   good_picker_     = picker_;
@@ -313,8 +366,9 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
       if (((next[u] - picker_[u]) / cfg_.frame_dt - picker_vel_[u]).norm() > 1e-9) t_stop = 0.0;  // = this frame's end
     if (!stage_solve(why, t_stop) || !stage_check(why)) {
       end_episode_failed(why, out);
-      return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
+      return {.reward = 0.0f, .terminated = false, .truncated = true, .failed = true};
     }
+    stage_project();
   }
   ++step_;
   if (step_ <= cfg_.horizon) actions_.insert(actions_.end(), action.begin(), action.end());  // reserved: no allocation

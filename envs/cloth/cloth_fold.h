@@ -15,12 +15,20 @@
 #include "envs/batch_env.h"
 #include "envs/cloth/cloth_metric.h"
 #include "envs/cloth/cloth_model.h"
+#include "envs/cloth/cloth_projection.h"
 #include "envs/cloth/cloth_render.h"
 #include "envs/cloth/cloth_sundials.h"
 
 namespace loom::envs::cloth {
 
 struct VariationSet;
+
+// What the post-frame contact projection has done since construction (ClothFold::projection_totals()).
+struct ProjectionTotals {
+  long calls = 0, corrected = 0;            // states projected (CVODE steps); those that needed a correction
+  long crossings = 0, proximity = 0, floor = 0;  // corrections by kind (ProjectionStats), summed
+  long held_floor_clamps = 0;               // frames in which a held particle was kept above the floor
+};
 
 // Why a step failed (the "failure" field, and ClothFold::failure_counts()).
 enum class Failure : std::uint8_t { none = 0, integrator = 1, non_finite = 2, runaway = 3 };
@@ -32,6 +40,7 @@ struct ClothFoldConfig {
   double           spacing     = 0.025;   // m between grid neighbours (SoftGym: 0.00625)
   ClothPhysics     physics;
   IntegratorConfig integrator;
+  ProjectionConfig projection;  // the post-frame floor and pass-through repair (cloth_projection.h)
   // task (reference section 1.2-1.3)
   int    horizon        = 100;      // env steps per episode
   int    action_repeat  = 8;        // frames per env step, same delta each frame
@@ -134,6 +143,7 @@ class ClothFold {
   std::span<const std::uint64_t>        failure_counts() const { return failure_counts_; }  // failed episodes, by reason
   const std::string&                    last_failure() const { return last_failure_; }
   const IntegratorStats&                integrator_stats() { return integ_->stats(); }
+  const ProjectionTotals&               projection_totals() const { return projection_totals_; }
   std::string                           integrator_diag() { return integ_->diagnose(); }
   double                                performance() const;
   FoldDistances                         distances() const;  // equation 1's terms now (group, fixation), m
@@ -150,6 +160,8 @@ class ClothFold {
   void stage_contacts();
   bool stage_solve(Failure& why, double t_stop);  // one frame; CVODE never steps past t_stop
   bool stage_check(Failure& why);
+  void stage_project();
+  bool project_state(Eigen::Ref<Eigen::VectorXd> y);
   void write_fields(const Slot& out, Failure failure) const;
   void build_sim(int dimx, int dimy);
   void end_episode_failed(Failure why, const Slot& out);
@@ -159,6 +171,11 @@ class ClothFold {
   Config                           cfg_;
   std::unique_ptr<ClothModel>      model_;
   std::unique_ptr<ClothIntegrator> integ_;
+  std::unique_ptr<ContactProjector> projector_;
+  Eigen::VectorXd                  frame_start_x_;    // [3n] positions at the current frame's start
+  std::vector<std::uint8_t>        fixed_;            // [n] held particles (the projection's infinite masses)
+  ProjectionTotals                 projection_totals_;
+  bool                             held_clamped_ = false;  // a held particle was kept above the floor last frame
   FoldGroups                       groups_;
   Eigen::VectorXd                  init_pos_;
   double                           perf_init_ = -1.0;

@@ -11,6 +11,7 @@
 
 #include <Eigen/Core>
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <span>
@@ -131,9 +132,10 @@ class ClothModel {
   void update_friction_anchors(Eigen::Ref<const Eigen::VectorXd> x);
   void clear_friction_anchors();
 
-  // Everything done once per frame before integrating it: self-collision pairs and anchors.
-  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x) {
-    build_self_pairs(x, 0.5 * self_distance_);
+  // Everything done once per frame before integrating it: self-collision pairs (within
+  // self_distance + margin, at least half the self distance) and anchors.
+  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x, double margin = 0.0) {
+    build_self_pairs(x, std::max(margin, 0.5 * self_distance_));
     update_friction_anchors(x);
   }
   std::size_t num_self_pairs() const { return self_pairs_.size(); }

@@ -57,6 +57,7 @@
 #include <arkode/arkode_arkstep.h>
 #include <arkode/arkode_butcher.h>
 #include <cvode/cvode.h>
+#include <cvode/cvode_proj.h>
 #include <nvector/nvector_serial.h>
 #include <sundials/sundials_context.h>
 #include <sunlinsol/sunlinsol_spgmr.h>
@@ -99,6 +100,9 @@ struct ClothIntegrator::Impl {
   ARKodeButcherTable euler = nullptr;  // 1 stage: c = A = b = 1 (backward Euler)
   N_Vector         y_frame = nullptr;  // arkode_euler: state at the start of advance(), for a retry
   double           t_stop  = std::numeric_limits<double>::quiet_NaN();  // CVODE's stop time (NaN: none set)
+  ClothIntegrator::Projection projection;  // empty: none
+  bool             proj_set = false;       // CVodeSetProjFn called
+  Eigen::VectorXd  y_proj;                 // [6n] scratch
 
   // preconditioner data
   Preconditioner                          kind = Preconditioner::sparse_ldlt;  // the one in use for this cloth
@@ -207,6 +211,31 @@ struct Callbacks {
     for (std::int32_t p : m.kinematic()) zm.segment<3>(3 * p) = rx.segment<3>(3 * p);
     self->stats_.psolve_seconds += seconds_since(t0);
     return zm.allFinite() ? 0 : 1;
+  }
+
+  // CVODE's projection: corr = P(ycur) - ycur. The local error estimate is left as CVODE computed it.
+  static int project(sunrealtype, N_Vector ycur, N_Vector corr, sunrealtype, N_Vector, void* ud) {
+    auto*              self = static_cast<ClothIntegrator*>(ud);
+    auto&              im   = *self->impl_;
+    const Map          y    = as_map(ycur);
+    Map                c    = as_map(corr);
+    ++self->stats_.projections;
+    if (!y.allFinite()) return 1;  // recoverable: CVODE retries with a smaller step
+    c.setZero();
+    if (im.projection) {
+      im.y_proj = y;
+      bool changed = false;
+      try {
+        changed = im.projection(im.y_proj);
+      } catch (...) {
+        return -1;
+      }
+      if (changed) {
+        c = im.y_proj - y;
+        ++self->stats_.projected;
+      }
+    }
+    return 0;
   }
 
   static void error_handler(int, const char* module, const char* function, char* msg, void* ud) {
@@ -499,6 +528,15 @@ bool ClothIntegrator::advance(double t_end, double t_stop) {
     return false;
   }
   return true;
+}
+
+void ClothIntegrator::set_projection(Projection fn) {
+  auto& im      = *impl_;
+  im.projection = std::move(fn);
+  if (im.ark || !im.projection || im.proj_set) return;
+  check_flag(CVodeSetProjFn(im.mem, Callbacks::project), "CVodeSetProjFn");
+  check_flag(CVodeSetProjErrEst(im.mem, SUNFALSE), "CVodeSetProjErrEst");
+  im.proj_set = true;
 }
 
 Eigen::VectorXd ClothIntegrator::apply_preconditioner(double t, double gamma, const Eigen::VectorXd& r) {

@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -52,6 +53,7 @@ struct IntegratorStats {
   long   steps = 0, rhs_evals = 0, newton_iters = 0, krylov_iters = 0;
   long   prec_setups = 0, prec_solves = 0, conv_fails = 0, err_fails = 0, reinits = 0;
   long   retries = 0;       // arkode_euler: frames redone with retry_factor x the substeps
+  long   projections = 0, projected = 0;  // projection calls; calls that changed the state
   double cvode_seconds = 0.0;   // wall time inside CVode() (includes the callbacks below)
   double rhs_seconds = 0.0, psetup_seconds = 0.0, psolve_seconds = 0.0;
 };
@@ -78,6 +80,16 @@ class ClothIntegrator {
   bool advance(double t_end) { return advance(t_end, t_end); }
 
   const IntegratorStats& stats();
+
+  // A geometric projection of every internal step's solution (cvode_bdf: CVODE's own projection,
+  // CVodeSetProjFn, so the step history is kept and nothing restarts). CVODE projects before its
+  // error test, so a projected step may still be rejected and retried: fn must not take the state
+  // it sees as accepted. fn edits the state [6n] in place and returns whether it changed anything.
+  // arkode_euler has no such hook: the caller projects after advance() and restarts (free for a
+  // one-step method). An empty fn removes the projection.
+  using Projection = std::function<bool(Eigen::Ref<Eigen::VectorXd> y)>;
+  void set_projection(Projection fn);
+  bool projects_inside() const { return cfg_.method == Method::cvode_bdf; }
 
   // Test hook: sets the preconditioner up at (t, state()) for `gamma` and applies it to r [6n].
   Eigen::VectorXd apply_preconditioner(double t, double gamma, const Eigen::VectorXd& r);

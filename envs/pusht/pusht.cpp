@@ -290,7 +290,7 @@ void PushT::update_coverage() {
 }
 
 StepOutcome PushT::outcome(bool failed) const {
-  if (failed) return {.reward = 0.0f, .terminated = false, .truncated = false, .failed = true};
+  if (failed) return {.reward = 0.0f, .terminated = false, .truncated = true, .failed = true};
   const bool success = success_from_coverage(coverage_);
   return {.reward     = static_cast<float>(reward_from_coverage(coverage_)),
           .terminated = success,

@@ -261,7 +261,8 @@ TEST(ClothFold, FailureEndsTheEpisodeInItsLastGoodState) {
     out         = s.env.step(b, s.slot());
   }
   ASSERT_TRUE(out.failed);
-  EXPECT_FALSE(out.terminated || out.truncated);
+  EXPECT_TRUE(out.truncated);  // cut short by the failure, not the task's end: a learner may bootstrap
+  EXPECT_FALSE(out.terminated);
   EXPECT_EQ(s.field("failure"), static_cast<float>(Failure::runaway));
   EXPECT_EQ(s.env.failure_counts()[static_cast<std::size_t>(Failure::runaway)], 1u);
   EXPECT_NE(s.env.last_failure().find("speed"), std::string::npos) << s.env.last_failure();
@@ -271,7 +272,8 @@ TEST(ClothFold, FailureEndsTheEpisodeInItsLastGoodState) {
   EXPECT_EQ(std::vector<float>(kp.begin(), kp.end()), key_before);
   // the episode is over: a still step moves nothing and reports failed again, not counted again
   const std::vector<float> still(8, 0.0f);
-  EXPECT_TRUE(s.env.step(still, s.slot()).failed);
+  const StepOutcome again = s.env.step(still, s.slot());
+  EXPECT_TRUE(again.failed && again.truncated);
   EXPECT_EQ(s.env.positions(), before);
   EXPECT_EQ(s.env.failure_counts()[static_cast<std::size_t>(Failure::runaway)], 1u);
   // a reset starts the next episode

@@ -236,5 +236,22 @@ TEST(ClothCli, DemosDefaultVariationsLeaveATrainingSplit) {
   EXPECT_NE(reader.info().env_args.find(R"("variations":2)"), std::string::npos) << reader.info().env_args;
 }
 
+// A forced runaway (any motion above 5 cm/s counts) ends the episode at its failed row: the CSV
+// stops there, marks it failed with the runaway code, and no row belongs to another cloth.
+TEST(ClothCli, ForcedRunawayEndsTheEpisodeAtItsFailedRow) {
+  const auto dir = test::scratch_dir();
+  const auto r   = test::run_loom({"env", "clothfold", "--seed", "8", "--steps", "30", "--policy", "random", "--set",
+                                   "env.max_speed=0.05", "--out", (dir / "o.csv").string()});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.err.find("runaway failure"), std::string::npos) << r.err;
+  const auto rows = read_csv(dir / "o.csv");
+  ASSERT_FALSE(rows.empty());
+  ASSERT_LT(rows.size(), 30u);  // the episode ended early
+  for (std::size_t k = 0; k + 1 < rows.size(); ++k) EXPECT_EQ(rows[k][4], 0.0) << "row " << k;
+  EXPECT_EQ(rows.back()[4], 1.0);  // failed
+  EXPECT_EQ(rows.back()[5], 3.0);  // Failure::runaway
+  EXPECT_EQ(rows.back()[0], static_cast<double>(rows.size()));  // steps numbered from 1, none skipped
+}
+
 }  // namespace
 }  // namespace loom

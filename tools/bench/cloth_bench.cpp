@@ -10,6 +10,8 @@
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
+//                    [--check 0|1]   (default 1: after every env step, count the mesh's self-intersections
+//                                     and the lowest particle; their CPU time is not counted in the speed)
 // Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
 // Each episode E draws its actions from its own stream (seed, E), so `--first E --episodes 1` replays it;
 // the summary ends with the median and the five slowest episodes' CPU-s.
@@ -19,6 +21,7 @@
 #include <cmath>
 #include <ctime>
 #include <limits>
+#include <memory>
 #include <cstdio>
 #include <cstdlib>
 #include <random>
@@ -29,6 +32,7 @@
 #include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
+#include "envs/cloth/cloth_mesh.h"
 
 using namespace loom::envs;
 using namespace loom::envs::cloth;
@@ -47,7 +51,7 @@ int main(int argc, char** argv) {
   int    reuse = -1, first = 0;
   double stick = -1, stretch = -1, shear = -1;
   int    frame_stops = -1, krylov = -1, fast_vectors = -1, line_max_side = -1, images = 0;
-  int newton = -1, linearized = -1, trace = 0;
+  int newton = -1, linearized = -1, trace = 0, check = 1;
   double lift_speed = -1, carry_speed = -1, lift_inward = -1;  // override the named expert's
   int    stale_targets = -1;
   for (int i = 1; i + 1 < argc; i += 2) {
@@ -77,6 +81,7 @@ int main(int argc, char** argv) {
     else if (k == "--linearized") linearized = std::atoi(v.c_str());
     else if (k == "--nlcoef") nlcoef = std::atof(v.c_str());
     else if (k == "--trace") trace = std::atoi(v.c_str());
+    else if (k == "--check") check = std::atoi(v.c_str());
     else if (k == "--smooth") smooth = std::atof(v.c_str());
     else if (k == "--feps") feps = std::atof(v.c_str());
     else if (k == "--dgmax") dgmax = std::atof(v.c_str());
@@ -150,6 +155,11 @@ int main(int argc, char** argv) {
     double step_cpu = 0.0, step_seconds = 0.0, reset_seconds = 0.0, final_perf = 0.0;
     IntegratorStats sum;  // solver work of the steps (not the resets), summed over episodes
     std::vector<std::pair<double, int>> episode_cpus;  // (CPU-s of its steps, episode)
+    // --check: the mesh's self-intersections and the lowest particle after every step
+    long   crossing_steps = 0, crossing_episodes = 0, max_crossings = 0, below_steps = 0, layer_steps = 0, layer_episodes = 0;
+    double lowest = std::numeric_limits<double>::infinity(), check_cpu = 0.0;
+    int    lowest_episode = -1;
+    std::unique_ptr<ClothMesh> mesh;
     for (int e = first; e < first + episodes; ++e) {
       auto t0 = std::chrono::steady_clock::now();
       env.reset(seed * 1000003ull + static_cast<std::uint64_t>(e), slot);
@@ -160,6 +170,10 @@ int main(int argc, char** argv) {
       expert.reset(env);
       t0 = std::chrono::steady_clock::now();
       const std::clock_t c0 = std::clock();
+      const double       check_cpu0 = check_cpu;
+      bool               episode_crossed = false, episode_layer = false;
+      long               episode_crossing_steps = 0;
+      double             episode_lowest = std::numeric_limits<double>::infinity();
       for (int t = 0; t < steps; ++t) {
         if (policy == "expert") expert.act(env, a);
         else for (float& x : a) {
@@ -170,6 +184,47 @@ int main(int argc, char** argv) {
         if (policy == "extreme" && (rng() % 50) == 0) a[rng() % 8] = std::numeric_limits<float>::quiet_NaN();
         const IntegratorStats before = env.integrator_stats();
         const StepOutcome out = env.step(a, slot);
+        if (check) {
+          const std::clock_t k0 = std::clock();
+          if (!mesh || mesh->dimx() != env.dimx() || mesh->dimy() != env.dimy())
+            mesh = std::make_unique<ClothMesh>(env.dimx(), env.dimy());
+          const Eigen::VectorXd x = env.positions();
+          // a crossing between parts of the cloth at least 3 cells apart in the rest grid is one layer
+          // through another ("layer"); nearer, a crease sharper than a cell folds a cell over its
+          // neighbour ("crease")
+          const auto hits = self_intersections(*mesh, x);
+          const int  c    = static_cast<int>(hits.size());
+          int        layer = 0;
+          for (const auto& [ek, tk] : hits) {
+            int d = 1 << 20;
+            for (std::int32_t u : mesh->edges()[static_cast<std::size_t>(ek)])
+              for (std::int32_t w : mesh->triangles()[static_cast<std::size_t>(tk)]) d = std::min(d, mesh->grid_distance(u, w));
+            layer += d >= 3 ? 1 : 0;
+          }
+          layer_steps += layer > 0 ? 1 : 0;
+          if (layer > 0 && !episode_layer) ++layer_episodes, episode_layer = true;
+          double                low = std::numeric_limits<double>::infinity();
+          for (Eigen::Index p = 1; p < x.size(); p += 3) low = std::min(low, x[p]);
+          crossing_steps += c > 0 ? 1 : 0;
+          episode_crossing_steps += c > 0 ? 1 : 0;
+          episode_lowest = std::min(episode_lowest, low);
+          if (c > 0 && !episode_crossed) ++crossing_episodes, episode_crossed = true;
+          max_crossings = std::max<long>(max_crossings, c);
+          below_steps += low < -1e-3 ? 1 : 0;
+          if (low < lowest) lowest = low, lowest_episode = e;
+          if (c > 0 && trace) {
+            std::printf("step %d: %d self-intersections:", t, c);
+            const int dx = env.dimx();
+            for (const auto& [ek, tk] : self_intersections(*mesh, x)) {
+              const auto& ed = mesh->edges()[static_cast<std::size_t>(ek)];
+              const auto& tr = mesh->triangles()[static_cast<std::size_t>(tk)];
+              std::printf(" edge (%d,%d)-(%d,%d) tri (%d,%d)(%d,%d)(%d,%d);", ed[0] % dx, ed[0] / dx, ed[1] % dx, ed[1] / dx,
+                          tr[0] % dx, tr[0] / dx, tr[1] % dx, tr[1] / dx, tr[2] % dx, tr[2] / dx);
+            }
+            std::printf("\n");
+          }
+          check_cpu += static_cast<double>(std::clock() - k0) / CLOCKS_PER_SEC;
+        }
         if (trace) {
           const IntegratorStats& af = env.integrator_stats();
           const FoldDistances    d  = env.distances();
@@ -205,7 +260,7 @@ int main(int argc, char** argv) {
         sum.psetup_seconds += ep1.psetup_seconds - (same ? ep0.psetup_seconds : 0);
         sum.psolve_seconds += ep1.psolve_seconds - (same ? ep0.psolve_seconds : 0);
       }
-      const double episode_cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+      const double episode_cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC - (check_cpu - check_cpu0);
       step_cpu += episode_cpu;
       episode_cpus.push_back({episode_cpu, e});
       const float fp = batch.buffers().field<float>("normalized_performance")[0];
@@ -216,9 +271,11 @@ int main(int argc, char** argv) {
       std::uint64_t fails = 0;
       for (auto c : env.failure_counts()) fails += c;
       std::printf("episode %d: %dx%d final normalized performance %.4f  (failures so far %llu, %.1f CPU-s so far)"
-                  "  group %.4f m, fixation %.4f m, %.1f CPU-s\n",
+                  "  group %.4f m, fixation %.4f m, %.1f CPU-s",
                   e, env.dimx(), env.dimy(), fp, static_cast<unsigned long long>(fails), step_cpu, fd.group, fd.fixation,
                   episode_cpu);
+      if (check) std::printf("  self-intersecting steps %ld, lowest particle %.5f m", episode_crossing_steps, episode_lowest);
+      std::printf("\n");
       std::fflush(stdout);
     }
     const IntegratorStats& st = sum;
@@ -235,6 +292,22 @@ int main(int argc, char** argv) {
                 st.steps, static_cast<double>(st.steps) / (static_cast<double>(total_steps) * cfg.action_repeat), st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
+    const ProjectionTotals& pt = env.projection_totals();
+    std::printf("contact projection (%s): %ld of %ld projected states corrected; corrections: crossings %ld, proximity %ld, floor %ld; "
+                "held particles kept above the floor in %ld frames\n",
+                cfg.projection.enabled ? "on" : "off", pt.corrected, pt.calls, pt.crossings, pt.proximity, pt.floor,
+                pt.held_floor_clamps);
+    if (check)
+      std::printf("geometry after every step: self-intersecting steps %ld in %ld of %d episodes (most in one step %ld), "
+                  "of them through another layer (>= 3 cells apart) %ld steps in %ld episodes; "
+                  "lowest particle %.5f m (episode %d), steps with a particle below -1 mm %ld; check %.1f CPU-s (not in the speed)\n",
+                  crossing_steps, crossing_episodes, episodes, max_crossings, layer_steps, layer_episodes, lowest, lowest_episode,
+                  below_steps, check_cpu);
+    // one line for scripts (tools/cloth_contact_bench.sh sums these over chunks of episodes)
+    std::printf("summary: episodes %d steps %ld cpu_s %.3f failed %ld crossing_steps %ld crossing_episodes %ld layer_steps %ld "
+                "layer_episodes %ld below_steps %ld lowest %.6f perf_sum %.6f\n",
+                episodes, total_steps, step_cpu, failed, crossing_steps, crossing_episodes, layer_steps, layer_episodes,
+                below_steps, check ? lowest : std::numeric_limits<double>::quiet_NaN(), final_perf);
     std::printf("mean final normalized performance %.4f", final_perf / episodes);
     if (policy == "expert")
       std::printf("  (expert %s: lift speed %.2f, lift inward %.2f, carry speed %.2f, stale targets %d)",

@@ -1,0 +1,169 @@
+#include "envs/cloth/cloth_projection.h"
+
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <cmath>
+
+#include "common/error.h"
+
+namespace loom::envs::cloth {
+
+namespace {
+
+using Vec3 = Eigen::Vector3d;
+
+// Barycentric coordinates of the projection of point x onto the plane of triangle (a, b, c);
+// false for a degenerate triangle.
+bool barycentric(const Vec3& x, const Vec3& a, const Vec3& b, const Vec3& c, Vec3& w) {
+  const Vec3   e0 = b - a, e1 = c - a, d = x - a;
+  const double d00 = e0.dot(e0), d01 = e0.dot(e1), d11 = e1.dot(e1), d20 = d.dot(e0), d21 = d.dot(e1);
+  const double den = d00 * d11 - d01 * d01;
+  if (!(den > 1e-24)) return false;
+  const double v = (d11 * d20 - d01 * d21) / den, u = (d00 * d21 - d01 * d20) / den;
+  w = {1.0 - v - u, v, u};
+  return true;
+}
+
+bool inside(const Vec3& w, double eps) { return w.minCoeff() >= -eps; }
+
+// Unit normal of triangle (a, b, c); false if degenerate.
+bool normal(const Vec3& a, const Vec3& b, const Vec3& c, Vec3& n) {
+  n               = (b - a).cross(c - a);
+  const double len = n.norm();
+  if (!(len > 1e-14)) return false;
+  n /= len;
+  return true;
+}
+
+}  // namespace
+
+ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, const ProjectionConfig& cfg)
+    : cfg_(cfg), mesh_(dimx, dimy), h_(cfg.thickness * self_distance) {
+  LOOM_CHECK(cfg.thickness >= 0.0 && cfg.iterations >= 1 && cfg.exclude >= 0,
+             "invalid contact projection (thickness {}, iterations {}, exclude {})", cfg.thickness, cfg.iterations,
+             cfg.exclude);
+}
+
+void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Eigen::Ref<const Eigen::VectorXd> v_start,
+                                   double frame_dt, std::span<const std::array<std::int32_t, 2>> particle_pairs) {
+  x_start_ = x_start;
+  pairs_.clear();
+  if (!cfg_.enabled || h_ <= 0.0) return;
+  const auto&        tris = mesh_.triangles();
+  const std::int64_t n    = x_start.size() / 3;
+  speed_.resize(static_cast<std::size_t>(n));
+  for (std::int64_t p = 0; p < n; ++p) {
+    const double sp = v_start.segment<3>(3 * p).norm();
+    speed_[static_cast<std::size_t>(p)] = std::isfinite(sp) ? sp : 0.0;
+  }
+  auto X0  = [&](std::int32_t p) -> Vec3 { return x_start_.segment<3>(3 * p); };
+  auto add = [&](std::int32_t p, std::int32_t q) {  // p against q's triangles
+    const Vec3 a = X0(p);
+    for (std::int32_t t : mesh_.triangles_of(q)) {
+      const auto& tr  = tris[static_cast<std::size_t>(t)];
+      bool        own = false;
+      double      vt  = 0.0;
+      for (std::int32_t c : tr) {
+        own = own || mesh_.grid_distance(p, c) <= cfg_.exclude;
+        vt  = std::max(vt, speed_[static_cast<std::size_t>(c)]);
+      }
+      Vec3 n0;
+      if (own || !normal(X0(tr[0]), X0(tr[1]), X0(tr[2]), n0)) continue;
+      const double s0    = n0.dot(a - X0(tr[0]));
+      const double reach = h_ + 1e-3 + 2.0 * frame_dt * (speed_[static_cast<std::size_t>(p)] + vt);
+      if (s0 == 0.0 || !(std::abs(s0) <= reach)) continue;
+      const Vec3 c  = (X0(tr[0]) + X0(tr[1]) + X0(tr[2])) / 3.0;
+      double     rc = 0.0;
+      for (std::int32_t k : tr) rc = std::max(rc, (X0(k) - c).norm());
+      if ((a - c).norm() > rc + reach) continue;  // beside the triangle by more than the reach
+      pairs_.push_back({p, t, s0 > 0.0 ? 1 : -1});
+    }
+  };
+  for (const auto& [p, q] : particle_pairs) {
+    add(p, q);
+    add(q, p);
+  }
+  // a triangle reached through two or three of its corners is one candidate (sorted, so the
+  // sweeps' order is fixed)
+  std::sort(pairs_.begin(), pairs_.end());
+  pairs_.erase(std::unique(pairs_.begin(), pairs_.end()), pairs_.end());
+}
+
+ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::span<const std::uint8_t> fixed) const {
+  ProjectionStats st;
+  if (!cfg_.enabled) return st;
+  const std::int64_t n = y.size() / 6;
+  LOOM_CHECK(x_start_.size() == 3 * n && static_cast<std::int64_t>(fixed.size()) == n,
+             "contact projection: {} start positions and {} flags for a state of {} particles", x_start_.size(),
+             fixed.size(), n);
+  auto x = y.head(3 * n);
+  auto v = y.tail(3 * n);
+  auto X = [&](std::int32_t p) { return x.segment<3>(3 * p); };
+  auto V = [&](std::int32_t p) { return v.segment<3>(3 * p); };
+  auto X0 = [&](std::int32_t p) -> Vec3 { return x_start_.segment<3>(3 * p); };
+  const auto& tris  = mesh_.triangles();
+  const auto& pairs = pairs_;
+
+  for (int sweep = 0; sweep < cfg_.iterations; ++sweep) {
+    int fixed_now = 0;
+    for (const auto& [pp, pt, pside] : pairs) {
+      const auto&  tr = tris[static_cast<std::size_t>(pt)];
+      const Vec3   xa = X(tr[0]), xb = X(tr[1]), xc = X(tr[2]), xp = X(pp);
+      Vec3         nr, w, n0;
+      if (!normal(xa, xb, xc, nr) || !normal(X0(tr[0]), X0(tr[1]), X0(tr[2]), n0)) continue;
+      if (nr.dot(n0) < 0.0) nr = -nr;  // a triangle turned over in the frame keeps its sides
+      const double s = nr.dot(xp - xa), side = pside;
+      if (side * s >= (1.0 - 1e-6) * h_) continue;  // apart on its own side (rounding: not again)
+      bool crossed = side * s < 0.0;
+      if (crossed) {
+        // passed through the triangle, or around its edge? where the plane distance was zero,
+        // interpolated linearly over the frame, p must have been over the triangle
+        const double s0 = n0.dot(X0(pp) - X0(tr[0]));
+        const double f  = std::clamp(s0 / (s0 - s), 0.0, 1.0);
+        auto         mid = [&](std::int32_t q) -> Vec3 { return (1.0 - f) * X0(q) + f * X(q); };
+        if (!barycentric(mid(pp), mid(tr[0]), mid(tr[1]), mid(tr[2]), w) || !inside(w, 0.05)) continue;
+        if (!barycentric(xp, xa, xb, xc, w)) continue;
+        w = w.cwiseMax(0.0);
+        w /= w.sum();
+      } else if (!barycentric(xp, xa, xb, xc, w) || !inside(w, 0.0)) {
+        continue;  // beside the triangle: another triangle's (or an edge's) business
+      }
+      // held particles do not move, and neither does one on the floor that would be pushed into it
+      // (the floor is never given up for the cloth: without this a layer on the ground and one
+      // pressed onto it would trade the correction back and forth between the two projections)
+      const double dir = side * h_ - s;  // the wanted change of s: p moves along +dir n, the triangle along -dir n
+      auto weight = [&](std::int32_t q, double sign) {
+        if (fixed[static_cast<std::size_t>(q)]) return 0.0;
+        return x[3 * q + 1] <= cfg_.floor_min && sign * dir * nr.y() < 0.0 ? 0.0 : 1.0;
+      };
+      const double wp = weight(pp, 1.0);
+      Vec3         wt;
+      for (int k = 0; k < 3; ++k) wt[k] = weight(tr[static_cast<std::size_t>(k)], -1.0);
+      const double den = wp + (wt.array() * w.array().square()).sum();
+      if (!(den > 0.0)) continue;  // everything involved is held
+      const double lam = dir / den;
+      X(pp) += wp * lam * nr;
+      for (int k = 0; k < 3; ++k) X(tr[static_cast<std::size_t>(k)]) -= wt[k] * w[k] * lam * nr;
+      const double vn = nr.dot(V(pp) - w[0] * V(tr[0]) - w[1] * V(tr[1]) - w[2] * V(tr[2]));
+      if (side * vn < 0.0) {  // still approaching: remove the approaching normal velocity
+        const double mu = -vn / den;
+        V(pp) += wp * mu * nr;
+        for (int k = 0; k < 3; ++k) V(tr[static_cast<std::size_t>(k)]) -= wt[k] * w[k] * mu * nr;
+      }
+      ++fixed_now;
+      if (sweep == 0) ++(crossed ? st.crossings : st.proximity);
+    }
+    for (std::int64_t p = 0; p < n; ++p) {  // the floor last: it is never given up for the cloth
+      if (fixed[static_cast<std::size_t>(p)] || !(x[3 * p + 1] < cfg_.floor_min)) continue;
+      x[3 * p + 1] = cfg_.floor_min;
+      v[3 * p + 1] = std::max(v[3 * p + 1], 0.0);
+      ++fixed_now;
+      if (sweep == 0) ++st.floor;
+    }
+    if (fixed_now == 0) break;
+  }
+  return st;
+}
+
+}  // namespace loom::envs::cloth

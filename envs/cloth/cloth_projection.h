@@ -1,0 +1,85 @@
+// The geometric guarantee behind the penalty contacts: after every frame, positions and velocities
+// are projected so that no particle is below the floor and no particle has passed through a
+// triangle of the cloth during the frame.
+//
+// Why. Penalty contacts inside the implicit solve are soft next to the springs (12.5 N/m per
+// particle against 1,000 N/m stretch springs at the `cpu` spacing), so tension pushes particles
+// through the floor and drags a particle of one layer through a cell of the other. Stiffer
+// penalties make the Newton systems harder everywhere for the rare frames that need them. Robust
+// cloth simulators (Bridson et al. 2002; FleX's own position-level collision pass) instead repair
+// the state after the step. Here, after every integrator step (CVODE's projection hook):
+//   1. vertex-triangle pairs, the candidates found once per frame near the frame's start
+//      positions: a particle whose signed distance to a triangle's plane changed sign while it passed
+//      through the triangle (a crossing), or that is closer than `thickness` on its own side, is
+//      moved back to `thickness` on the side it started the frame on; the triangle's particles
+//      take the opposite share (equal masses, barycentric weights), and the approaching part of
+//      the relative normal velocity is removed (an inelastic impulse);
+//   2. the floor: a particle below `floor_min` is lifted to it and its downward velocity removed.
+// Both are repeated `iterations` times (a correction may create another); held particles never
+// move (infinite mass). A state that needed no correction is left bit for bit as it was.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <array>
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "envs/cloth/cloth_mesh.h"
+
+namespace loom::envs::cloth {
+
+struct ProjectionConfig {
+  bool   enabled    = true;
+  double floor_min  = 0.0025;  // m: the lowest a free particle may be after a frame (penalty contact
+                               // starts at ground_offset 0.005 and rests at 0.0046 under gravity)
+  double thickness  = 0.25;    // x the model's self_distance: vertex-triangle separation restored
+                               // after a frame (below the penalty's own rest separation, so the two
+                               // do not fight in a laid fold)
+  int    exclude    = 2;       // cells: triangles with a particle this near p in the rest grid are
+                               // p's own neighbourhood (a crease), never tested against p
+  int    iterations = 4;       // Gauss-Seidel sweeps of the corrections
+};
+
+// What one projection did.
+struct ProjectionStats {
+  int crossings = 0;  // vertex-triangle pairs that had crossed during the frame (put back)
+  int proximity = 0;  // pairs closer than the thickness on their own side (pushed apart)
+  int floor     = 0;  // particles lifted to floor_min
+  bool changed() const { return crossings + proximity + floor > 0; }
+};
+
+class ContactProjector {
+ public:
+  ContactProjector(int dimx, int dimy, double self_distance, const ProjectionConfig& cfg);
+
+  // At a frame's start (positions x_start and velocities v_start [3n], the last repaired state):
+  // the candidate vertex-triangle pairs and the side of the triangle's plane each particle is on.
+  // Candidates come from the frame's particle pairs (ClothModel::self_pairs(), found within a
+  // margin that covers the frame's motion): particle p against every triangle of its partner q,
+  // and q against p's (a particle within the thickness of a triangle's interior is that near one
+  // of its corners), kept if p is within reach of the triangle, reach = thickness + 1 mm + 2
+  // frame_dt (|v_p| + the triangle's fastest corner's speed).
+  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Eigen::Ref<const Eigen::VectorXd> v_start, double frame_dt,
+                   std::span<const std::array<std::int32_t, 2>> particle_pairs);
+  // Projects a state y = [x | v] (each [3n]) of the frame begun last. Particles with fixed[p] != 0
+  // (held) are not moved. Returns what it corrected; nothing corrected leaves y untouched.
+  ProjectionStats project(Eigen::Ref<Eigen::VectorXd> y, std::span<const std::uint8_t> fixed) const;
+  std::size_t     num_pairs() const { return pairs_.size(); }
+
+  const ProjectionConfig& config() const { return cfg_; }
+  double                  thickness() const { return h_; }  // m
+
+ private:
+  ProjectionConfig cfg_;
+  ClothMesh        mesh_;
+  double           h_;  // m, thickness x self_distance
+  // this frame's: start positions, candidate pairs (particle, triangle, the side +1 / -1 of the
+  // triangle's plane the particle started on)
+  Eigen::VectorXd                          x_start_;
+  std::vector<std::array<std::int32_t, 3>> pairs_;
+  std::vector<double>                      speed_;  // [n] m/s at the frame's start
+};
+
+}  // namespace loom::envs::cloth

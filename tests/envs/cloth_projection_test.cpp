@@ -1,0 +1,196 @@
+// The cloth's contact guarantees (envs/cloth/cloth_projection.h): the mesh self-intersection
+// count, the projection putting back a particle that passed through the other layer of a fold and
+// lifting particles to the floor, and the env keeping a fold pressed and dragged by a picker
+// uncrossed and above the floor. Each env check is run with the projection off as well, to show
+// the check can fail.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+
+#include "envs/cloth/cloth_fold.h"
+#include "envs/cloth/cloth_mesh.h"
+#include "envs/cloth/cloth_model.h"
+#include "envs/cloth/cloth_projection.h"
+#include "runtime/env_pool.h"
+
+namespace loom::envs::cloth {
+namespace {
+
+constexpr double kSpacing = 0.025;  // m, the cpu preset's
+
+// A laid fold: rows [0, dimy/2) flat at y0 along +z, rows [dimy/2, dimy) folded back over them
+// `gap` higher (row dimy-1 above row 0). Positions [3 dimx dimy].
+Eigen::VectorXd laid_fold(int dimx, int dimy, double y0, double gap) {
+  Eigen::VectorXd x(3 * dimx * dimy);
+  for (int r = 0; r < dimy; ++r)
+    for (int c = 0; c < dimx; ++c) {
+      const bool top = r >= dimy / 2;
+      const int  zr  = top ? dimy - 1 - r : r;
+      x.segment<3>(3 * (r * dimx + c)) = Eigen::Vector3d(c * kSpacing, top ? y0 + gap : y0, zr * kSpacing);
+    }
+  return x;
+}
+
+double lowest(const Eigen::VectorXd& x) {
+  double low = 1e9;
+  for (Eigen::Index p = 1; p < x.size(); p += 3) low = std::min(low, x[p]);
+  return low;
+}
+
+TEST(ClothMesh, CountsALayerPushedThroughTheOther) {
+  const int       dimx = 6, dimy = 8;
+  ClothMesh       mesh(dimx, dimy);
+  Eigen::VectorXd x = laid_fold(dimx, dimy, 0.005, 0.02);
+  EXPECT_EQ(count_self_intersections(mesh, x), 0);
+  EXPECT_EQ(mesh.triangles().size(), 2u * (dimx - 1) * (dimy - 1));
+  const int p = 6 * dimx + 2;  // top layer, over row 1
+  x[3 * p + 1] = -0.005;       // below the bottom layer
+  EXPECT_GT(count_self_intersections(mesh, x), 0);
+}
+
+struct FoldFrame {
+  static constexpr int dimx = 8, dimy = 10;
+  ClothPhysics         phys;
+  ClothModel           model{dimx, dimy, kSpacing, phys};
+  ProjectionConfig     cfg;
+  Eigen::VectorXd      x0 = laid_fold(dimx, dimy, 0.005, 0.018);
+  Eigen::VectorXd      y  = Eigen::VectorXd::Zero(6 * dimx * dimy);
+  std::vector<std::uint8_t> fixed = std::vector<std::uint8_t>(dimx * dimy, 0);
+  ContactProjector     projector{dimx, dimy, model.self_distance(), cfg};
+
+  FoldFrame() {
+    y.head(3 * dimx * dimy) = x0;
+    model.build_self_pairs(x0, 0.5 * model.self_distance());
+    projector.begin_frame(x0, y.tail(3 * dimx * dimy), 0.01, model.self_pairs());
+  }
+};
+
+TEST(ClothProjection, PutsBackAParticleThatPassedThroughTheOtherLayer) {
+  FoldFrame    f;
+  const int    n = f.dimx * f.dimy;
+  const int    p = 7 * f.dimx + 3;  // top layer, over row 2
+  const double bottom = 0.005;
+  // moving down at 2 m/s at the frame's start, it ends the frame 1 mm through the bottom layer
+  f.y[3 * (n + p) + 1] = -2.0;
+  f.projector.begin_frame(f.x0, f.y.tail(3 * n), 0.01, f.model.self_pairs());
+  f.y[3 * p + 1]       = bottom - 0.001;
+  f.y[3 * (n + p) + 1] = -0.8;  // and is still moving down
+  ClothMesh mesh(f.dimx, f.dimy);
+  ASSERT_GT(count_self_intersections(mesh, f.y.head(3 * n)), 0);
+  const ProjectionStats st = f.projector.project(f.y, f.fixed);
+  EXPECT_GE(st.crossings, 1);
+  EXPECT_EQ(count_self_intersections(mesh, f.y.head(3 * n)), 0);
+  EXPECT_GT(f.y[3 * p + 1], bottom + 0.5 * f.projector.thickness());  // back on its own side, apart
+  const int q = 2 * f.dimx + 3;  // the bottom particle p is over
+  EXPECT_GE(f.y[3 * (n + p) + 1] - f.y[3 * (n + q) + 1], -1e-9);  // no longer approaching the layer below
+  EXPECT_GT(f.y[3 * (n + p) + 1], -0.8);
+}
+
+TEST(ClothProjection, LiftsParticlesToTheFloorButNotHeldOnes) {
+  FoldFrame f;
+  const int n    = f.dimx * f.dimy;
+  f.y[3 * 1 + 1] = -0.004;  // bottom layer particles pushed into the ground
+  f.y[3 * 2 + 1] = -0.004;
+  f.y[3 * (n + 1) + 1] = -0.3;
+  f.fixed[2]           = 1;  // held by a picker: the picker decides where it is
+  const ProjectionStats st = f.projector.project(f.y, f.fixed);
+  EXPECT_EQ(st.floor, 1);
+  EXPECT_DOUBLE_EQ(f.y[3 * 1 + 1], f.cfg.floor_min);
+  EXPECT_GE(f.y[3 * (n + 1) + 1], 0.0);
+  EXPECT_DOUBLE_EQ(f.y[3 * 2 + 1], -0.004);
+}
+
+TEST(ClothProjection, AStateNeedingNothingIsLeftBitForBit) {
+  FoldFrame             f;
+  const Eigen::VectorXd before = f.y;
+  const ProjectionStats st     = f.projector.project(f.y, f.fixed);
+  EXPECT_FALSE(st.changed());
+  EXPECT_EQ(f.y, before);
+}
+
+// The env: a hand-built fold on the ground, one picker pressed onto it at its lowest height and
+// dragged across it and back, the other picker holding the fold's crease edge.
+struct PressedFold {
+  int    self_intersecting_steps = 0;
+  double lowest_particle         = 1e9;  // m, over every step
+};
+
+PressedFold press_fold(bool projection) {
+  ClothFoldConfig cfg    = ClothFoldConfig::cpu();
+  cfg.projection.enabled = projection;
+  Batch<ClothFold> batch(cfg, 1);
+  ClothFold&       env  = batch.env(0);
+  const Slot       slot = batch.buffers().slot(0);
+  const int        dimx = 12, dimy = 16;
+  env.reset_to(dimx, dimy, laid_fold(dimx, dimy, 0.0046, 0.018), slot);
+  ClothMesh   mesh(dimx, dimy);
+  PressedFold out;
+  auto        step = [&](const std::vector<float>& a) {
+    env.step(a, slot);
+    const Eigen::VectorXd x = env.positions();
+    out.self_intersecting_steps += count_self_intersections(mesh, x) > 0 ? 1 : 0;
+    out.lowest_particle = std::min(out.lowest_particle, lowest(x));
+  };
+  // picker 0 starts at the reset centre +z 0.1 at y 0.1; move it over the fold's middle, press
+  // it to its lowest height (y 0.05: the sphere's contact zone reaches 5 mm below the ground)
+  const Eigen::Vector3d target(0.5 * (dimx - 1) * kSpacing, 0.05, 0.25 * (dimy - 1) * kSpacing);
+  for (int t = 0; t < 12; ++t) {
+    const Eigen::Vector3d d = (target - env.pickers()[0]) / (8 * cfg.max_delta);
+    std::vector<float>    a(8, 0.0f);
+    for (int k = 0; k < 3; ++k) a[static_cast<std::size_t>(k)] = static_cast<float>(std::clamp(d[k], -1.0, 1.0));
+    step(a);
+  }
+  // drag it along x across the fold and back, pressed down
+  for (int t = 0; t < 16; ++t) step({t < 8 ? 0.6f : -0.6f, -1.0f, 0.0f, 0.0f, 0, 0, 0, 0});
+  return out;
+}
+
+TEST(ClothFoldContact, AFoldPressedAndDraggedByAPickerNeitherCrossesNorSinks) {
+  const PressedFold on = press_fold(true);
+  std::printf("pressed fold, projection on: %d self-intersecting steps, lowest particle %.5f m\n",
+              on.self_intersecting_steps, on.lowest_particle);
+  EXPECT_EQ(on.self_intersecting_steps, 0);
+  EXPECT_GE(on.lowest_particle, -1e-3);
+  const PressedFold off = press_fold(false);
+  std::printf("pressed fold, projection off: %d self-intersecting steps, lowest particle %.5f m\n",
+              off.self_intersecting_steps, off.lowest_particle);
+  EXPECT_LT(off.lowest_particle, -1e-3);  // the check can fail: the penalty alone lets the cloth sink
+}
+
+// A cloth picked by the two corners of one edge, lifted and dragged away at full speed: the
+// rest slides over the ground, pulled taut where it bends onto it.
+double drag_over_the_ground(bool projection) {
+  ClothFoldConfig cfg    = ClothFoldConfig::cpu();
+  cfg.projection.enabled = projection;
+  cfg.max_side_sg        = 67;
+  Batch<ClothFold> batch(cfg, 1);
+  ClothFold&       env  = batch.env(0);
+  const Slot       slot = batch.buffers().slot(0);
+  const int        dimx = 12, dimy = 12;
+  Eigen::VectorXd  x0(3 * dimx * dimy);  // flat on the ground, the column-0 edge along z at x = 0
+  for (int r = 0; r < dimy; ++r)
+    for (int c = 0; c < dimx; ++c) x0.segment<3>(3 * (r * dimx + c)) = Eigen::Vector3d(c * kSpacing, 0.0046, r * kSpacing);
+  env.reset_to(dimx, dimy, x0, slot);
+  double low = 1e9;
+  auto   step = [&](const std::vector<float>& a) {
+    env.step(a, slot);
+    low = std::min(low, lowest(env.positions()));
+  };
+  // the pickers start over the column-0 edge (x = 0) at y 0.1: go down, pick its particles, lift
+  // them 0.2 m and drag them away from the cloth along -x
+  for (int t = 0; t < 5; ++t) step({0, -1, 0, 0, 0, -1, 0, 0});
+  for (int t = 0; t < 20; ++t) step({0, 1, 0, 1, 0, 1, 0, 1});
+  for (int t = 0; t < 15; ++t) step({-1, -0.2f, 0, 1, -1, -0.2f, 0, 1});
+  return low;
+}
+
+TEST(ClothFoldContact, AClothDraggedTautOverTheGroundStaysAboveIt) {
+  const double on = drag_over_the_ground(true), off = drag_over_the_ground(false);
+  std::printf("cloth dragged taut over the ground: lowest particle %.5f m with the projection, %.5f m without\n", on, off);
+  EXPECT_GE(on, -1e-3);
+  EXPECT_LT(off, -1e-3);  // the check can fail: the penalty alone lets the taut cloth sink
+}
+
+}  // namespace
+}  // namespace loom::envs::cloth
