@@ -8,7 +8,7 @@ add_custom_command(OUTPUT ${LOOM_PRESETS_CPP}
   DEPENDS ${LOOM_CONFIG_FILES} ${PROJECT_SOURCE_DIR}/cmake/EmbedConfigs.cmake
   COMMENT "Embedding configs/*.json")
 
-add_library(loom_common STATIC shared_data.cpp atomic_file.cpp config.cpp presets.cpp ${LOOM_PRESETS_CPP})
+add_library(loom_common STATIC error.cpp shared_data.cpp atomic_file.cpp config.cpp presets.cpp ${LOOM_PRESETS_CPP})
 target_include_directories(loom_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(loom_common PRIVATE LOOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_link_libraries(loom_common PUBLIC fmt::fmt nlohmann_json::nlohmann_json PRIVATE loom_warnings)

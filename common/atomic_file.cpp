@@ -1,10 +1,14 @@
 #include "common/atomic_file.h"
 
 #include <fcntl.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <cerrno>
+#include <cstring>
 #include <fstream>
+#include <regex>
 
 #include "common/error.h"
 
@@ -21,7 +25,47 @@ void fsync_path(const fs::path& p) {
   ::close(fd);
 }
 
+// The writer's pid when `name` is a temporary of temp_path_beside, ".<stem>.tmp.<pid>.<n><ext>",
+// for this stem and extension (any, when `any`); else 0.
+pid_t temp_owner(const std::string& name, const std::string& stem, const std::string& ext, bool any) {
+  static const std::regex pattern(R"(\.(.+)\.tmp\.([0-9]{1,9})\.[0-9]+(\.[^.]*)?)");
+  std::smatch m;
+  if (!std::regex_match(name, m, pattern)) return 0;
+  if (!any && (m[1].str() != stem || m[3].str() != ext)) return 0;
+  return static_cast<pid_t>(std::stol(m[2].str()));
+}
+
+bool process_gone(pid_t pid) { return ::kill(pid, 0) != 0 && errno == ESRCH; }
+
+int remove_stale(const fs::path& dir, const std::string& stem, const std::string& ext, bool any) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) return 0;
+  int removed = 0;
+  for (const auto& entry : fs::directory_iterator(dir, ec)) {
+    if (!entry.is_regular_file(ec)) continue;
+    const pid_t owner = temp_owner(entry.path().filename().string(), stem, ext, any);
+    if (owner > 0 && owner != ::getpid() && process_gone(owner) && fs::remove(entry.path(), ec)) ++removed;
+  }
+  return removed;
+}
+
 }  // namespace
+
+void ensure_output_dir(const fs::path& dir, const std::string& what) {
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) fail("{} {}: cannot create the directory ({})", what, dir.string(), ec.message());
+  if (!fs::is_directory(dir)) fail("{} {}: not a directory", what, dir.string());
+  if (::access(dir.c_str(), W_OK) != 0)
+    fail("{} {}: the directory is not writable ({})", what, dir.string(), std::strerror(errno));
+}
+
+int remove_stale_temps_beside(const fs::path& path) {
+  return remove_stale(path.parent_path().empty() ? fs::path(".") : path.parent_path(), path.stem().string(),
+                      path.extension().string(), false);
+}
+
+int remove_stale_temps_in(const fs::path& dir) { return remove_stale(dir, "", "", true); }
 
 fs::path temp_path_beside(const fs::path& path) {
   static std::atomic<unsigned> counter{0};

@@ -20,7 +20,7 @@ std::string label(const std::string& section) {
 }
 
 void wrong_type(const std::string& section, const std::string& key, const Json& v, const char* expected) {
-  fail("{} has the wrong type ({}; expected {})", field_name(section, key), v.dump(), expected);
+  fail("{} has the wrong type ({}; expected {})", field_name(section, key), echo(v.dump()), expected);
 }
 
 namespace {
@@ -54,6 +54,8 @@ Json parse(const std::string& text, const std::string& source) {
   };
   const nlohmann::json::parser_callback_t cb = [&](int, nlohmann::json::parse_event_t ev, Json& parsed) {
     using E = nlohmann::json::parse_event_t;
+    if ((ev == E::object_start || ev == E::array_start) && stack.size() >= kMaxDepth)
+      fail("{}: JSON nested deeper than {} levels (at {})", source, kMaxDepth, echo(path_of(stack, stack.size())));
     switch (ev) {
       case E::object_start: stack.push_back({}); break;
       case E::array_start:
@@ -85,9 +87,9 @@ Json parse(const std::string& text, const std::string& source) {
   try {
     j = Json::parse(text, cb);
   } catch (const nlohmann::json::exception& e) {
-    fail("{}: not valid JSON ({})", source, e.what());
+    fail("{}: not valid JSON ({})", source, echo(e.what(), 2 * kEchoMax));
   }
-  if (!duplicate.empty()) fail("{}: duplicate key '{}'", source, duplicate);
+  if (!duplicate.empty()) fail("{}: duplicate key '{}'", source, echo(duplicate));
   return j;
 }
 
@@ -112,10 +114,10 @@ std::vector<Json> split_path(const std::string& path, const std::string& assignm
     }
     if (path[i] == '[') {
       const auto close = path.find(']', i);
-      if (close == std::string::npos) fail("--set {}: unclosed '[' in the key path", assignment);
+      if (close == std::string::npos) fail("--set {}: unclosed '[' in the key path", echo(assignment));
       const std::string n = path.substr(i + 1, close - i - 1);
-      if (n.empty() || n.find_first_not_of("0123456789") != std::string::npos)
-        fail("--set {}: '[{}]' is not a list index", assignment, n);
+      if (n.empty() || n.size() > 9 || n.find_first_not_of("0123456789") != std::string::npos)
+        fail("--set {}: '[{}]' is not a list index", echo(assignment), echo(n));
       out.emplace_back(std::stoull(n));
       i = close + 1;
       continue;
@@ -131,7 +133,7 @@ std::vector<Json> split_path(const std::string& path, const std::string& assignm
 
 void apply_set(Json& j, const std::string& assignment) {
   const auto eq = assignment.find('=');
-  if (eq == std::string::npos || eq == 0) fail("--set {}: expected KEY=VALUE (e.g. train.steps=3)", assignment);
+  if (eq == std::string::npos || eq == 0) fail("--set {}: expected KEY=VALUE (e.g. train.steps=3)", echo(assignment));
   const std::string path = assignment.substr(0, eq), text = assignment.substr(eq + 1);
   const auto        keys = split_path(path, assignment);
   Json*             at   = &j;
@@ -139,11 +141,11 @@ void apply_set(Json& j, const std::string& assignment) {
   for (const auto& k : keys) {
     if (k.is_string()) {
       const auto key = k.get<std::string>();
-      if (!at->is_object()) fail("--set {}: '{}' is not an object, so it has no key '{}'", assignment, done, key);
+      if (!at->is_object()) fail("--set {}: '{}' is not an object, so it has no key '{}'", echo(assignment), echo(done), echo(key));
       if (!at->contains(key)) {
         std::string known;
         for (const auto& [name, v] : at->items()) known += (known.empty() ? "" : ", ") + name;
-        fail("--set {}: unknown key '{}' (known{}: {})", assignment, join(done, key), done.empty() ? "" : " in " + done,
+        fail("--set {}: unknown key '{}' (known{}: {})", echo(assignment), echo(join(done, key)), done.empty() ? "" : " in " + done,
              known);
       }
       at   = &(*at)[key];
@@ -151,18 +153,14 @@ void apply_set(Json& j, const std::string& assignment) {
     } else {
       const auto idx = k.get<std::size_t>();
       if (!at->is_array() || idx >= at->size())
-        fail("--set {}: '{}' has no element [{}] ({})", assignment, done, idx,
+        fail("--set {}: '{}' has no element [{}] ({})", echo(assignment), done, idx,
              at->is_array() ? fmt::format("{} elements", at->size()) : "not a list");
       at = &(*at)[idx];
       done += "[" + std::to_string(idx) + "]";
     }
   }
-  Json value;
-  try {
-    value = Json::parse(text);
-  } catch (const nlohmann::json::exception&) {
-    value = text;  // not JSON: a string (e.g. --set policy.sampler=ddim)
-  }
+  // not JSON: a string (e.g. --set policy.sampler=ddim); JSON goes through parse() for its limits
+  Json value = Json::accept(text) ? parse(text, "--set " + echo(assignment)) : Json(text);
   *at = std::move(value);
 }
 

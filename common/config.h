@@ -127,7 +127,7 @@ struct Codec<E> {
       }
       list += (list.empty() ? "\"" : ", \"") + std::string(n) + "\"";
     }
-    fail("{} must be one of {}, got {}", field_name(sec, key), list, j.dump());
+    fail("{} must be one of {}, got {}", field_name(sec, key), list, echo(j.dump()));
   }
   static Json write(E v) {
     for (const auto& [e, n] : config_enum(static_cast<const E*>(nullptr)))
@@ -157,7 +157,7 @@ struct Codec<std::array<T, N>> {
   static constexpr const char* kind = "a list of fixed length";
   static void read(const Json& j, std::array<T, N>& out, const std::string& sec, const std::string& key) {
     if (!j.is_array() || j.size() != N)
-      fail("{} must be a list of {} values, got {}", field_name(sec, key), N, j.dump());
+      fail("{} must be a list of {} values, got {}", field_name(sec, key), N, echo(j.dump()));
     std::array<T, N> v = out;
     for (std::size_t i = 0; i < N; ++i) Codec<T>::read(j[i], v[i], sec, key + "[" + std::to_string(i) + "]");
     out = v;
@@ -202,7 +202,7 @@ class FieldBuilder {
       bool good;
       if constexpr (std::is_invocable_r_v<bool, Ok, const S&, const M&>) good = ok(s, s.*m);
       else good = ok(s.*m);
-      if (!good) fail("{} must be {}, got {}", field_name(sec, name), expected, Codec<M>::write(s.*m).dump());
+      if (!good) fail("{} must be {}, got {}", field_name(sec, name), expected, echo(Codec<M>::write(s.*m).dump()));
     });
     return *this;
   }
@@ -244,9 +244,9 @@ class Table {
   // Overlays j onto `out` (absent keys keep out's values), then checks. `section` names the
   // source and path ("cfg.json.unet").
   void read(const Json& j, S& out, const std::string& section) const {
-    if (!j.is_object()) fail("{}: must be a JSON object, got {}", label(section), j.dump());
+    if (!j.is_object()) fail("{}: must be a JSON object, got {}", label(section), echo(j.dump()));
     for (const auto& [k, v] : j.items())
-      if (!find(k)) fail("{}: unknown field '{}' (known: {})", label(section), k, names());
+      if (!find(k)) fail("{}: unknown field '{}' (known: {})", label(section), echo(k), names());
     S s = out;
     for (const auto& f : fields_)
       if (j.contains(f.name)) f.read(j.at(f.name), s, section);
@@ -308,8 +308,11 @@ void read_into(const Json& j, T& v, const std::string& what) {
   config_table(static_cast<const T*>(nullptr)).read(j, v, what);
 }
 
-// JSON text with duplicate keys rejected (nlohmann keeps the last one silently). Errors name the
-// source, and for a duplicate the key path.
+// JSON text with duplicate keys rejected (nlohmann keeps the last one silently) and nesting bounded
+// by kMaxDepth (deeper text is an error before anything recursive, such as dump() in an error
+// message, can overflow the stack). Errors name the source, and for a duplicate the key path.
+// Every JSON loom reads from a file goes through here.
+inline constexpr std::size_t kMaxDepth = 64;
 Json parse(const std::string& text, const std::string& source);
 Json parse_file(const std::filesystem::path& path);
 

@@ -6,6 +6,7 @@
 
 #include <stdexcept>
 #include <string>
+#include <string_view>
 
 namespace loom {
 
@@ -14,6 +15,14 @@ class Error : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
 };
+
+// A value from the input quoted into an error line: control characters escaped (\n, \x01, ...) and
+// at most kEchoMax characters kept ("... (1048576 bytes)" marks the cut), so a 1 MB field or a
+// terminal escape sequence in a file still gives one short, harmless line.
+inline constexpr std::size_t kEchoMax = 80;
+std::string echo(std::string_view value, std::size_t max = kEchoMax);
+// Control characters escaped, nothing cut (the CLI's last guard on every error line).
+std::string escape_controls(std::string_view text);
 
 template <typename... Args>
 [[noreturn]] void fail(fmt::format_string<Args...> format, Args&&... args) {

@@ -5,6 +5,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include <fstream>
 
 #include "common/atomic_file.h"
 #include "common/error.h"
@@ -12,6 +13,39 @@
 namespace loom::envs {
 
 namespace fs = std::filesystem;
+
+namespace {
+
+// Whether the MP4 at `path` is whole: its top-level boxes tile the file exactly and include the
+// ftyp, mdat and moov (the index, written last). OpenCV's writer reports no write errors, so a
+// full disk otherwise gives a truncated video that looks finished.
+bool mp4_complete(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary | std::ios::ate);
+  if (!in) return false;
+  const std::uint64_t size = static_cast<std::uint64_t>(in.tellg());
+  std::uint64_t       at   = 0;
+  bool                ftyp = false, mdat = false, moov = false;
+  while (at < size) {
+    unsigned char h[16];
+    in.seekg(static_cast<std::streamoff>(at));
+    if (size - at < 8 || !in.read(reinterpret_cast<char*>(h), 8)) return false;
+    std::uint64_t box = (std::uint64_t{h[0]} << 24) | (std::uint64_t{h[1]} << 16) | (std::uint64_t{h[2]} << 8) | h[3];
+    if (box == 1) {  // a 64-bit size follows the type
+      if (size - at < 16 || !in.read(reinterpret_cast<char*>(h + 8), 8)) return false;
+      box = 0;
+      for (int i = 8; i < 16; ++i) box = (box << 8) | h[i];
+    }
+    if (box < 8 || box > size - at) return false;  // 0 ("to the end") is how an unfinished mdat looks
+    const std::string type(reinterpret_cast<const char*>(h + 4), 4);
+    ftyp |= type == "ftyp";
+    mdat |= type == "mdat";
+    moov |= type == "moov";
+    at += box;
+  }
+  return ftyp && mdat && moov;
+}
+
+}  // namespace
 
 struct VideoWriter::Impl {
   cv::VideoWriter writer;
@@ -67,6 +101,8 @@ void VideoWriter::finish() {
   std::error_code ec;
   if (!fs::exists(tmp_) || fs::file_size(tmp_, ec) == 0)
     fail("cannot write video {}: the encoder produced no output", path_.string());
+  if (!mp4_complete(tmp_))
+    fail("cannot write video {}: the file came out truncated (disk full or a write error)", path_.string());
   commit_temp_file(tmp_, path_);
   finished_ = true;
 }

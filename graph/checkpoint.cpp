@@ -1,5 +1,6 @@
 #include "graph/checkpoint.h"
 
+#include <charconv>
 #include <cstring>
 #include <set>
 
@@ -28,19 +29,19 @@ std::vector<std::pair<std::string, ParamStore::Entry*>> layout(const Checkpoint&
   return out;
 }
 
-std::int64_t parse_int(const std::string& file, const std::map<std::string, std::string>& md, const std::string& key) {
+}  // namespace
+
+std::int64_t checkpoint_counter(const std::string& file, const std::map<std::string, std::string>& md,
+                                const std::string& key) {
   auto it = md.find(key);
   if (it == md.end()) fail("{}: checkpoint metadata lacks '{}'", file, key);
-  try {
-    std::size_t        used = 0;
-    const std::int64_t v    = std::stoll(it->second, &used);
-    if (used == it->second.size()) return v;
-  } catch (const std::exception&) {
-  }
-  fail("{}: checkpoint metadata '{}' = '{}' is not an integer", file, key, it->second);
+  const std::string& text = it->second;
+  std::int64_t       v    = 0;
+  const auto [end, ec]    = std::from_chars(text.data(), text.data() + text.size(), v);
+  if (text.empty() || text[0] == '-' || ec != std::errc() || end != text.data() + text.size())
+    fail("{}: checkpoint metadata '{}' = '{}' is not a non-negative integer", file, key, echo(text));
+  return v;
 }
-
-}  // namespace
 
 void save_checkpoint(const std::filesystem::path& path, const Checkpoint& ck) {
   LOOM_CHECK(ck.params != nullptr, "save_checkpoint without parameters");
@@ -59,7 +60,7 @@ void load_checkpoint(const std::filesystem::path& path, Checkpoint& ck) {
   auto                  fmt  = f.metadata.find("format");
   if (fmt == f.metadata.end() || fmt->second != kFormat)
     fail("{}: not a loom checkpoint (metadata format is '{}', expected '{}')", file,
-         fmt == f.metadata.end() ? "" : fmt->second, kFormat);
+         fmt == f.metadata.end() ? "" : echo(fmt->second), kFormat);
 
   // validate everything first, then copy: a bad file leaves the stores untouched
   const auto            want = layout(ck);
@@ -71,10 +72,10 @@ void load_checkpoint(const std::filesystem::path& path, Checkpoint& ck) {
     if (!(t->shape == e->shape)) fail("{}: tensor '{}' has shape {}, the model expects {}", file, name, t->shape.str(), e->shape.str());
   }
   for (const SafeTensor& t : f.tensors)
-    if (!wanted.count(t.name)) fail("{}: unexpected tensor '{}' {} (a different model or optimizer?)", file, t.name, t.shape.str());
-  const std::int64_t step   = parse_int(file, f.metadata, "step");
-  const std::int64_t osteps = ck.opt ? parse_int(file, f.metadata, "optimizer_steps") : 0;
-  const std::int64_t eupd   = ck.ema ? parse_int(file, f.metadata, "ema_updates") : 0;
+    if (!wanted.count(t.name)) fail("{}: unexpected tensor '{}' {} (a different model or optimizer?)", file, echo(t.name), t.shape.str());
+  const std::int64_t step   = checkpoint_counter(file, f.metadata, "step");
+  const std::int64_t osteps = ck.opt ? checkpoint_counter(file, f.metadata, "optimizer_steps") : 0;
+  const std::int64_t eupd   = ck.ema ? checkpoint_counter(file, f.metadata, "ema_updates") : 0;
 
   for (const auto& [name, e] : want) {
     const SafeTensor* t = f.find(name);

@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <string>
 
 #include "graph/optim.h"
@@ -21,6 +22,11 @@ struct Checkpoint {
   std::int64_t step   = 0;        // training step
   std::string  config = "{}";     // the run's configuration, JSON
 };
+
+// A non-negative integer metadata entry (decimal digits only: "1e3" or "-100" are errors naming the
+// file and the key).
+std::int64_t checkpoint_counter(const std::string& file, const std::map<std::string, std::string>& metadata,
+                                const std::string& key);
 
 void save_checkpoint(const std::filesystem::path& path, const Checkpoint& ck);
 // Fills ck's stores (which must already hold every parameter, with the same shapes), step and

@@ -8,6 +8,7 @@
 #include <fstream>
 
 #include "common/atomic_file.h"
+#include "common/config.h"
 #include "common/error.h"
 
 namespace loom::graph {
@@ -69,12 +70,7 @@ SafetensorsFile read_safetensors(const std::filesystem::path& path) {
   std::string hs(n, '\0');
   in.read(hs.data(), static_cast<std::streamsize>(n));
 
-  nlohmann::json header;
-  try {
-    header = nlohmann::json::parse(hs);
-  } catch (const nlohmann::json::exception& e) {
-    fail("{}: the header is not valid JSON ({})", file, e.what());
-  }
+  const nlohmann::json header = config::parse(hs, file + ": the header");
   if (!header.is_object()) fail("{}: the header is not a JSON object", file);
 
   SafetensorsFile f;
@@ -90,32 +86,37 @@ SafetensorsFile read_safetensors(const std::filesystem::path& path) {
     if (name == "__metadata__") {
       if (!e.is_object()) fail("{}: __metadata__ must be an object of strings", file);
       for (const auto& [k, v] : e.items()) {
-        if (!v.is_string()) fail("{}: __metadata__ entry '{}' is not a string", file, k);
+        if (!v.is_string()) fail("{}: __metadata__ entry '{}' is not a string", file, echo(k));
         f.metadata[k] = v.get<std::string>();
       }
       continue;
     }
     if (!e.is_object() || !e.contains("dtype") || !e.contains("shape") || !e.contains("data_offsets"))
-      fail("{}: tensor '{}' lacks dtype, shape or data_offsets", file, name);
+      fail("{}: tensor '{}' lacks dtype, shape or data_offsets", file, echo(name));
     if (!e["dtype"].is_string() || e["dtype"].get<std::string>() != "F32")
-      fail("{}: tensor '{}' has dtype {}, loom reads only F32", file, name, e["dtype"].dump());
+      fail("{}: tensor '{}' has dtype {}, loom reads only F32", file, echo(name), echo(e["dtype"].dump()));
     SafeTensor t;
     t.name = name;
     if (!e["shape"].is_array() || e["shape"].size() > static_cast<std::size_t>(Shape::kMaxRank))
-      fail("{}: tensor '{}' has an invalid shape {}", file, name, e["shape"].dump());
+      fail("{}: tensor '{}' has an invalid shape {}", file, echo(name), echo(e["shape"].dump()));
     for (const auto& d : e["shape"]) {
-      if (!d.is_number_unsigned()) fail("{}: tensor '{}' has an invalid shape {}", file, name, e["shape"].dump());
+      if (!d.is_number_unsigned())
+        fail("{}: tensor '{}' has an invalid shape {}", file, echo(name), echo(e["shape"].dump()));
+      if (!t.shape.can_push_back(d.get<std::uint64_t>()))
+        fail("{}: tensor '{}' has shape {}: more than 2^48 elements (the element count would overflow)", file,
+             echo(name), echo(e["shape"].dump()));
       t.shape.push_back(d.get<std::int64_t>());
     }
     const auto& off = e["data_offsets"];
     if (!off.is_array() || off.size() != 2 || !off[0].is_number_unsigned() || !off[1].is_number_unsigned())
-      fail("{}: tensor '{}' has invalid data_offsets {}", file, name, off.dump());
+      fail("{}: tensor '{}' has invalid data_offsets {}", file, echo(name), echo(off.dump()));
     const std::uint64_t b = off[0].get<std::uint64_t>(), end = off[1].get<std::uint64_t>();
     if (end < b || end - b != static_cast<std::uint64_t>(t.shape.numel()) * 4)
-      fail("{}: tensor '{}' spans bytes [{}, {}), but shape {} needs {} bytes", file, name, b, end, t.shape.str(), t.shape.numel() * 4);
+      fail("{}: tensor '{}' spans bytes [{}, {}), but shape {} needs {} bytes", file, echo(name), b, end, t.shape.str(), t.shape.numel() * 4);
     if (end > data_size)
-      fail("{}: tensor '{}' ends at byte {} of a {}-byte data section: the file is truncated", file, name, end, data_size);
-    if (b % 4 != 0) fail("{}: tensor '{}' starts at byte {}, not a multiple of 4", file, name, b);
+      fail("{}: tensor '{}' ends at byte {} of a {}-byte data section: the file is truncated", file, echo(name), end,
+           data_size);
+    if (b % 4 != 0) fail("{}: tensor '{}' starts at byte {}, not a multiple of 4", file, echo(name), b);
     t.data = {reinterpret_cast<const float*>(data + b), static_cast<std::size_t>(t.shape.numel())};
     spans.emplace_back(b, end);
     f.tensors.push_back(std::move(t));

@@ -14,6 +14,9 @@ namespace loom::graph {
 class Shape {
  public:
   static constexpr int kMaxRank = 6;
+  // Element counts stay within 2^48 (far beyond any memory), so numel(), byte sizes and offsets
+  // computed from them never overflow int64; a file or config asking for more is an error.
+  static constexpr std::int64_t kMaxNumel = std::int64_t{1} << 48;
 
   Shape() = default;  // rank 0: a scalar with one element
   Shape(std::initializer_list<std::int64_t> dims) {
@@ -32,21 +35,31 @@ class Shape {
     return a;
   }
 
+  // Whether dimension d may be appended: d >= 0 and the product of the non-zero dimensions
+  // (every stride, even behind a zero) stays within kMaxNumel.
+  bool can_push_back(std::uint64_t d) const {
+    if (d > static_cast<std::uint64_t>(kMaxNumel)) return false;
+    std::int64_t n = d == 0 ? 1 : static_cast<std::int64_t>(d);
+    for (int i = 0; i < rank_; ++i)
+      if (const std::int64_t x = d_[static_cast<std::size_t>(i)];
+          x != 0 && (__builtin_mul_overflow(n, x, &n) || n > kMaxNumel))
+        return false;
+    return true;
+  }
   void push_back(std::int64_t d) {
     LOOM_CHECK(rank_ < kMaxRank, "rank exceeds the maximum {}", kMaxRank);
     LOOM_CHECK(d >= 0, "negative dimension {}", d);
+    LOOM_CHECK(can_push_back(static_cast<std::uint64_t>(d)), "shape {} + [{}] has more than 2^48 elements", str(), d);
     d_[static_cast<std::size_t>(rank_++)] = d;
   }
 
-  std::int64_t numel() const {
-    std::int64_t n = 1;
-    for (int i = 0; i < rank_; ++i) n *= d_[static_cast<std::size_t>(i)];
-    return n;
-  }
-  // Elements in dimensions [from, rank): the stride of dimension from-1.
+  std::int64_t numel() const { return numel_from(0); }
+  // Elements in dimensions [from, rank): the stride of dimension from-1. Checked, because
+  // operator[] can change a dimension after push_back's check.
   std::int64_t numel_from(int from) const {
     std::int64_t n = 1;
-    for (int i = from; i < rank_; ++i) n *= d_[static_cast<std::size_t>(i)];
+    for (int i = from; i < rank_; ++i)
+      LOOM_CHECK(!__builtin_mul_overflow(n, d_[static_cast<std::size_t>(i)], &n), "shape {} overflows int64", str());
     return n;
   }
 

@@ -2,8 +2,10 @@
 
 #include <algorithm>
 
+#include "common/config.h"
 #include "common/error.h"
 #include "graph/scope.h"
+#include "models/limits.h"
 #include "models/transformer/transformer_for_diffusion.h"
 #include "models/vision/resnet18_gn.h"
 
@@ -11,23 +13,24 @@ namespace loom::models {
 
 namespace {
 
+// Reads j[key] into out if present, with the config tables' type rules (2.5 is not an int).
 template <typename T>
 void read(const nlohmann::json& j, const char* key, T& out, const char* what) {
-  if (!j.contains(key)) return;
-  try {
-    out = j.at(key).get<T>();
-  } catch (const nlohmann::json::exception&) {
-    fail("{} config: field '{}' has the wrong type ({})", what, key, j.at(key).dump());
-  }
+  if (j.contains(key)) config::Codec<T>::read(j.at(key), out, std::string(what) + " config:", key);
+}
+
+// "what config: field 'key' must be in [lo, hi], got v" unless lo <= v <= hi.
+void in_range(const char* what, const char* key, std::int64_t v, std::int64_t lo, std::int64_t hi) {
+  if (v < lo || v > hi) fail("{} config: field '{}' must be in [{}, {}], got {}", what, key, lo, hi, v);
 }
 
 void reject_unknown(const nlohmann::json& j, std::initializer_list<const char*> known, const char* what) {
-  if (!j.is_object()) fail("{} config must be a JSON object, got {}", what, j.dump());
+  if (!j.is_object()) fail("{} config must be a JSON object, got {}", what, echo(j.dump()));
   for (const auto& [key, value] : j.items())
     if (std::none_of(known.begin(), known.end(), [&](const char* k) { return key == k; })) {
       std::string names;
       for (const char* k : known) names += (names.empty() ? "" : ", ") + std::string(k);
-      fail("{} config: unknown field '{}' (known: {})", what, key, names);
+      fail("{} config: unknown field '{}' (known: {})", what, echo(key), names);
     }
 }
 
@@ -55,10 +58,14 @@ ZooModel build_resnet18_gn(graph::Graph& g, const nlohmann::json& j, std::int64_
   read(j, "feature_dim", c.feature_dim, what);
   read(j, "relu_out", c.relu_out, what);
   if (pooling != "spatial_softmax" && pooling != "global_avg")
-    fail("{} config: field 'pooling' must be \"spatial_softmax\" or \"global_avg\", got \"{}\"", what, pooling);
+    fail("{} config: field 'pooling' must be \"spatial_softmax\" or \"global_avg\", got \"{}\"", what, echo(pooling));
   c.pooling = pooling == "global_avg" ? ImagePooling::global_avg : ImagePooling::spatial_softmax;
   if (c.width < 16 || c.width % 16 != 0) fail("{} config: field 'width' must be a positive multiple of 16", what);
-  if (c.image_h < 32 || c.image_w < 32) fail("{} config: image_h and image_w must be >= 32", what);
+  in_range(what, "width", c.width, 16, kMaxWidth);
+  in_range(what, "image_h", c.image_h, 32, kMaxHorizon);
+  in_range(what, "image_w", c.image_w, 32, kMaxHorizon);
+  in_range(what, "num_kp", c.num_kp, 1, kMaxWidth);
+  in_range(what, "feature_dim", c.feature_dim, 1, kMaxWidth);
   const graph::Tensor image = g.input("image", {batch, 3, c.image_h, c.image_w});
   return {{{"image", image}}, {{"output", resnet18_gn(graph::Scope(g, "obs_nets.image"), image, c)}}};
 }
@@ -82,9 +89,19 @@ ZooModel build_transformer_for_diffusion(graph::Graph& g, const nlohmann::json& 
   read(j, "p_drop_attn", c.p_drop_attn, what);
   read(j, "causal_attn", c.causal_attn, what);
   read(j, "n_cond_layers", c.n_cond_layers, what);
-  if (c.input_dim < 1 || c.output_dim < 1 || c.horizon < 1 || c.n_obs_steps < 1 || c.cond_dim < 0 || c.n_layer < 1 ||
-      c.n_head < 1 || c.n_emb % c.n_head != 0)
-    fail("{} config: dims must be positive and n_emb a multiple of n_head", what);
+  in_range(what, "input_dim", c.input_dim, 1, kMaxWidth);
+  in_range(what, "output_dim", c.output_dim, 1, kMaxWidth);
+  in_range(what, "horizon", c.horizon, 1, kMaxHorizon);
+  in_range(what, "n_obs_steps", c.n_obs_steps, 1, kMaxHorizon);
+  in_range(what, "cond_dim", c.cond_dim, 0, kMaxWidth);
+  in_range(what, "n_layer", c.n_layer, 1, kMaxLayers);
+  in_range(what, "n_head", c.n_head, 1, kMaxLayers);
+  in_range(what, "n_emb", c.n_emb, 2, kMaxWidth);
+  in_range(what, "n_cond_layers", c.n_cond_layers, 0, kMaxLayers);
+  if (c.n_emb % c.n_head != 0 || c.n_emb % 2 != 0)
+    fail("{} config: field 'n_emb' must be even and a multiple of n_head ({}), got {}", what, c.n_head, c.n_emb);
+  if (!(c.p_drop_emb >= 0 && c.p_drop_emb < 1) || !(c.p_drop_attn >= 0 && c.p_drop_attn < 1))
+    fail("{} config: fields 'p_drop_emb' and 'p_drop_attn' must be in [0, 1)", what);
   const graph::Tensor sample = g.input("sample", {batch, c.horizon, c.input_dim});
   const graph::Tensor t      = g.input("timestep", {batch});
   std::vector<std::pair<std::string, graph::Tensor>> inputs{{"sample", sample}, {"timestep", t}};
@@ -134,13 +151,22 @@ CondUnet1dConfig cond_unet1d_config(const nlohmann::json& j, int* horizon) {
   read(j, "n_groups", c.n_groups, what);
   read(j, "cond_predict_scale", c.cond_predict_scale, what);
   read(j, "horizon", h, what);
-  if (c.input_dim < 1 || c.global_cond_dim < 1 || c.step_embed_dim < 2 || c.step_embed_dim % 2 != 0)
-    fail("{} config: input_dim and global_cond_dim must be >= 1 and diffusion_step_embed_dim even", what);
-  if (c.down_dims.empty()) fail("{} config: field 'down_dims' must not be empty", what);
+  in_range(what, "input_dim", c.input_dim, 1, kMaxWidth);
+  in_range(what, "global_cond_dim", c.global_cond_dim, 1, kMaxWidth);
+  in_range(what, "diffusion_step_embed_dim", c.step_embed_dim, 2, kMaxWidth);
+  if (c.step_embed_dim % 2 != 0)
+    fail("{} config: field 'diffusion_step_embed_dim' must be even, got {}", what, c.step_embed_dim);
+  in_range(what, "n_groups", c.n_groups, 1, kMaxWidth);  // before any d % n_groups
+  if (c.down_dims.empty() || c.down_dims.size() > static_cast<std::size_t>(kMaxLayers))
+    fail("{} config: field 'down_dims' must hold 1 to {} levels, got {}", what, kMaxLayers, c.down_dims.size());
   for (int d : c.down_dims)
-    if (d <= 0 || d % c.n_groups != 0) fail("{} config: down_dims entries must be positive multiples of n_groups ({})", what, c.n_groups);
-  if (c.kernel_size < 1 || c.kernel_size % 2 != 1) fail("{} config: field 'kernel_size' must be odd, got {}", what, c.kernel_size);
-  if (h < 4 || h % 4 != 0) fail("{} config: field 'horizon' must be a positive multiple of 4, got {}", what, h);
+    if (d <= 0 || d > kMaxWidth || d % c.n_groups != 0)
+      fail("{} config: down_dims entries must be multiples of n_groups ({}) in [1, {}], got {}", what, c.n_groups,
+           kMaxWidth, d);
+  in_range(what, "kernel_size", c.kernel_size, 1, kMaxHorizon);
+  if (c.kernel_size % 2 != 1) fail("{} config: field 'kernel_size' must be odd, got {}", what, c.kernel_size);
+  in_range(what, "horizon", h, 4, kMaxHorizon);
+  if (h % 4 != 0) fail("{} config: field 'horizon' must be a positive multiple of 4, got {}", what, h);
   if (horizon) *horizon = h;
   return c;
 }

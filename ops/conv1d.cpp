@@ -107,7 +107,7 @@ void conv1d_ref(const KernelCtx& c) {
 constexpr std::int64_t kMinItems = 4;
 std::int64_t co_blocks(const Geo& g) {
   const std::int64_t chunks = (g.b + kBatchChunk - 1) / kBatchChunk;
-  if (chunks >= kMinItems) return 1;
+  if (chunks == 0 || chunks >= kMinItems) return 1;  // chunks == 0: an empty batch, no work
   return std::min<std::int64_t>((kMinItems + chunks - 1) / chunks, std::max<std::int64_t>(1, g.co / 16));
 }
 

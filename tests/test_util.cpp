@@ -2,7 +2,9 @@
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <signal.h>
 #include <spawn.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -69,6 +71,23 @@ CommandResult run_loom(const std::vector<std::string>& args, const std::vector<s
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
   r.out       = slurp(out_path);
   r.err       = slurp(err_path);
+  return r;
+}
+
+CommandResult run_loom_with_file_limit(const std::vector<std::string>& args, std::uint64_t max_file_bytes) {
+  // The child inherits the limit and the ignored signal through posix_spawn and exec; the parent's
+  // own are restored right after.
+  rlimit saved{};
+  getrlimit(RLIMIT_FSIZE, &saved);
+  rlimit limited = saved;
+  limited.rlim_cur = max_file_bytes;
+  struct sigaction ignore {}, old_action{};
+  ignore.sa_handler = SIG_IGN;
+  sigaction(SIGXFSZ, &ignore, &old_action);
+  setrlimit(RLIMIT_FSIZE, &limited);
+  CommandResult r = run_loom(args);
+  setrlimit(RLIMIT_FSIZE, &saved);
+  sigaction(SIGXFSZ, &old_action, nullptr);
   return r;
 }
 

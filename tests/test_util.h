@@ -1,6 +1,7 @@
 // Helpers shared by tests: run the loom binary, scratch directories.
 #pragma once
 
+#include <cstdint>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -16,6 +17,10 @@ struct CommandResult {
 // Runs the built `loom` binary with `args` (no shell), capturing stdout and stderr. `env` entries
 // ("NAME=value") are added to the environment.
 CommandResult run_loom(const std::vector<std::string>& args, const std::vector<std::string>& env = {});
+
+// As run_loom, with every file the child writes limited to max_file_bytes (RLIMIT_FSIZE, SIGXFSZ
+// ignored): a write past it fails with EFBIG, as on a full disk. Its stdout/stderr files too.
+CommandResult run_loom_with_file_limit(const std::vector<std::string>& args, std::uint64_t max_file_bytes);
 
 // The whole file as bytes (empty if it cannot be read).
 std::string slurp(const std::filesystem::path& p);

@@ -5,6 +5,8 @@
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
+#include "common/config.h"
+#include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "tools/command.h"
 
@@ -18,6 +20,16 @@ struct DatasetOptions {
   bool        read = false;
 };
 
+// An attribute holding JSON, parsed with loom's limits (a hostile file's 100k-deep value would
+// overflow the stack when printed); anything else is shown as the text it is.
+nlohmann::json json_or_text(const std::string& text, const std::string& what) {
+  try {
+    return config::parse(text, what);
+  } catch (const Error&) {
+    return text;
+  }
+}
+
 void run_dataset(const DatasetOptions& o) {
   const auto     reader = envs::DatasetReader::open(o.file);
   const auto&    info   = reader.info();
@@ -26,8 +38,8 @@ void run_dataset(const DatasetOptions& o) {
                            {"task", info.task},
                            {"num_demos", info.num_demos},
                            {"total", info.total},
-                           {"env_args", nlohmann::json::parse(info.env_args, nullptr, false)},
-                           {"source", nlohmann::json::parse(info.source, nullptr, false)}};
+                           {"env_args", json_or_text(info.env_args, o.file + ": env_args")},
+                           {"source", json_or_text(info.source, o.file + ": source")}};
   j["subsets"]          = nlohmann::json::object();
   for (const auto& name : reader.subset_names()) j["subsets"][name] = reader.subset(name).size();
   const envs::Episode first = reader.read_demo(reader.demos().front());

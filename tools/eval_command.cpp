@@ -91,6 +91,11 @@ void run_eval(const EvalOptions& opts) {
   protocol.train_seed0    = o.train_start;
   protocol.train_episodes = o.train_episodes;
   protocol.max_steps      = o.max_steps;
+  if (!opts.out.empty()) {  // checked before the evaluation runs, not after
+    ensure_output_dir(opts.out, "--out");
+    remove_stale_temps_in(opts.out);  // eval.json's and the videos' of a killed evaluation
+    remove_stale_temps_in(std::filesystem::path(opts.out) / "videos");
+  }
   runtime::EvalOptions cfg;
   cfg.sample_seed = o.seed;
   if (o.videos > 0) {

@@ -7,10 +7,10 @@
 
 #include <algorithm>
 #include <cstring>
-#include <fstream>
 #include <memory>
 #include <string>
 
+#include "common/config.h"
 #include "common/error.h"
 #include "graph/program.h"
 #include "graph/safetensors.h"
@@ -27,24 +27,17 @@ struct ForwardOptions {
   std::string model, config, weights, inputs, out;
 };
 
-nlohmann::json read_config(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) fail("--config: cannot read '{}'", path);
-  try {
-    return nlohmann::json::parse(in);
-  } catch (const nlohmann::json::exception& e) {
-    fail("--config {}: not valid JSON ({})", path, e.what());
-  }
-}
-
 void run_forward(const ForwardOptions& o) {
   const models::ZooEntry&      entry  = models::zoo_find(o.model);
-  const nlohmann::json         config = read_config(o.config);
+  const nlohmann::json         config = config::parse_file(o.config);
   const graph::SafetensorsFile inputs = graph::read_safetensors(o.inputs);
   const graph::SafetensorsFile wts    = graph::read_safetensors(o.weights);
   if (inputs.tensors.empty() || inputs.tensors.front().shape.rank() < 1)
     fail("--inputs {}: holds no tensors with a batch dimension", o.inputs);
   const std::int64_t batch = inputs.tensors.front().shape[0];
+  if (batch < 1 || batch > 65536)
+    fail("--inputs {}: '{}' has batch (dimension 0) {}, expected 1 to 65536", o.inputs, echo(inputs.tensors.front().name),
+         batch);
 
   graph::Graph          g;
   const models::ZooModel m = [&] {

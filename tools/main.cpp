@@ -4,6 +4,7 @@
 
 #include <cstdio>
 #include <exception>
+#include <filesystem>
 #include <map>
 #include <memory>
 #include <string>
@@ -80,15 +81,20 @@ int main(int argc, char** argv) {
     std::printf("%s", app.help("", CLI::AppFormatMode::All).c_str());
   } catch (const CLI::ParseError& e) {
     if (e.get_exit_code() == 0) return 0;
-    std::fprintf(stderr, "loom: error: %s (see loom --help)\n", e.what());
+    // CLI11 quotes the offending value whole: cut, as every echoed value is
+    std::fprintf(stderr, "loom: error: %s (see loom --help)\n", loom::echo(e.what(), 4 * loom::kEchoMax).c_str());
     return 2;
   } catch (const loom::tools::ExitCode& e) {
     return e.code;
   } catch (const loom::Error& e) {
-    std::fprintf(stderr, "loom: error: %s\n", e.what());
+    std::fprintf(stderr, "loom: error: %s\n", loom::escape_controls(e.what()).c_str());
+    return 1;
+  } catch (const std::filesystem::filesystem_error& e) {
+    // the environment, not loom: a read-only or full file system, a missing permission (what() names the path)
+    std::fprintf(stderr, "loom: error: %s\n", loom::escape_controls(e.what()).c_str());
     return 1;
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "loom: internal error: %s\n", e.what());
+    std::fprintf(stderr, "loom: internal error: %s\n", loom::escape_controls(e.what()).c_str());
     return 3;
   }
   return 0;

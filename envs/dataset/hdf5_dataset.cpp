@@ -38,6 +38,10 @@ hid_t mem_type(DType d) {
   return d == DType::f32 ? H5T_NATIVE_FLOAT : H5T_NATIVE_UINT8;
 }
 
+// The largest array a dataset may declare (64 GB): beyond any demo, and any larger request is a
+// damaged or hostile file, reported before allocating.
+constexpr std::uint64_t kMaxArrayBytes = std::uint64_t{64} << 30;
+
 struct ArraySchema {
   DType                     dtype;
   std::vector<std::int64_t> row_shape;
@@ -172,6 +176,7 @@ void write_dataset(const fs::path& path, const DatasetInfo& info, const WriteOpt
                    const std::function<void(DatasetWriter&)>& fill) {
   if (fs::is_directory(path))
     fail("{}: is a directory, expected a dataset file path (.h5)", path.string());
+  remove_stale_temps_beside(path);  // what a killed earlier write of this file left
   write_atomically(path, [&](const fs::path& tmp) {
     DatasetWriter writer(tmp, info, options);
     fill(writer);
@@ -201,14 +206,26 @@ struct DatasetReader::Impl {
       fail("{}: no demo '{}' (the file has demo_0 .. demo_{})", file, demo, demos.size() - 1);
   }
 
-  void walk(hid_t group, const std::string& prefix, std::vector<std::string>& out) const {
+  // The datasets under a demo group. Only hard links are followed, and each group once: a soft,
+  // external or second hard link to a group (a cycle back to itself, in a hostile file) is an
+  // error, not an endless walk.
+  void walk(hid_t group, const std::string& prefix, std::vector<std::string>& out,
+            std::vector<haddr_t>& groups_seen) const {
     for (const auto& name : h5::link_names(group, file, "/data/" + prefix)) {
       const std::string key = prefix.empty() ? name : prefix + "/" + name;
+      H5L_info_t        link;
+      h5::check(H5Lget_info(group, name.c_str(), &link, H5P_DEFAULT), file, "cannot inspect /data/" + key);
+      if (link.type != H5L_TYPE_HARD)
+        fail("{}: /data/{} is a {} link; loom datasets hold only groups and datasets (hard links)", file, key,
+             link.type == H5L_TYPE_SOFT ? "soft" : "external");
       if (h5::is_dataset(group, name)) {
         out.push_back(key);
       } else if (h5::is_group(group, name)) {
+        if (std::find(groups_seen.begin(), groups_seen.end(), link.u.address) != groups_seen.end())
+          fail("{}: /data/{} links to a group already seen (a link cycle or alias)", file, key);
+        groups_seen.push_back(link.u.address);
         h5::Handle sub = h5::open_group(group, name, file);
-        walk(sub, key, out);
+        walk(sub, key, out, groups_seen);
       }
     }
   }
@@ -244,7 +261,23 @@ struct DatasetReader::Impl {
     if (static_cast<std::int64_t>(dims[0]) != rows)
       fail("{}: {} has {} rows, but num_samples of /data/{} is {}", file, object, dims[0], demo,
            rows);
-    Array a = Array::zeros(dtype, std::vector<std::int64_t>(dims.begin(), dims.end()));
+    // The size the array needs, checked before allocating: a hostile file can declare any dims.
+    std::uint64_t bytes = dtype_size(dtype);
+    for (const hsize_t d : dims)
+      if (__builtin_mul_overflow(bytes, static_cast<std::uint64_t>(d), &bytes) || bytes > kMaxArrayBytes)
+        fail("{}: {} has shape {}, more than the {} GB an array may hold", file, object, fmt::join(dims, " x "),
+             kMaxArrayBytes >> 30);
+    // Storage never written (a dataset created with dims but no data) reads as fill values: not a demo.
+    if (bytes > 0 && H5Dget_storage_size(ds) == 0)
+      fail("{}: {} has shape {} but no data written (unallocated storage)", file, object, fmt::join(dims, " x "));
+    Array a = [&] {
+      try {
+        return Array::zeros(dtype, std::vector<std::int64_t>(dims.begin(), dims.end()));
+      } catch (const std::bad_alloc&) {
+        fail("{}: {} needs {:.1f} GB, more than this machine could allocate", file, object,
+             static_cast<double>(bytes) / 1e9);
+      }
+    }();
     if (a.size() > 0)
       h5::check(H5Dread(ds, mem_type(dtype), H5S_ALL, H5S_ALL, H5P_DEFAULT, a.bytes().data()), file,
                 "cannot read " + object + " (corrupt or truncated chunk?)");
@@ -344,7 +377,10 @@ std::vector<std::string> DatasetReader::keys(const std::string& demo) const {
   m.require_demo(demo);
   h5::Handle               g = h5::open_group(m.data, demo, m.file);
   std::vector<std::string> out;
-  m.walk(g, demo, out);
+  H5O_info_t               self;
+  h5::check(H5Oget_info2(g, &self, H5O_INFO_BASIC), m.file, "cannot inspect /data/" + demo);
+  std::vector<haddr_t> groups_seen{self.addr};
+  m.walk(g, demo, out, groups_seen);
   for (auto& k : out) k = k.substr(demo.size() + 1);
   return out;
 }

@@ -1,6 +1,14 @@
 #include "envs/dataset/hdf5_util.h"
 
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdlib>
 #include <cstring>
+#include <thread>
 
 #include "common/error.h"
 
@@ -14,9 +22,19 @@ herr_t take_innermost(unsigned n, const H5E_error2_t* err, void* out) {
   return 0;
 }
 
+// libhdf5's I/O failures read "file write failed: time = ..., filename = ..., errno = 27, error
+// message = 'File too large', buf = ..." (400 characters with a newline): the reason is kept.
+std::string short_detail(const std::string& detail) {
+  const std::string mark = "error message = '";
+  const auto        at   = detail.find(mark);
+  const auto        end  = at == std::string::npos ? at : detail.find('\'', at + mark.size());
+  if (end == std::string::npos) return echo(detail, 2 * kEchoMax);
+  return echo(detail.substr(0, detail.find(':')) + ": " + detail.substr(at + mark.size(), end - at - mark.size()));
+}
+
 std::string with_detail(const std::string& message) {
   const std::string detail = last_error();
-  return detail.empty() ? message : message + " (HDF5: " + detail + ")";
+  return detail.empty() ? message : message + " (HDF5: " + short_detail(detail) + ")";
 }
 
 Handle string_type(bool variable) {
@@ -30,7 +48,49 @@ Handle string_type(bool variable) {
 
 }  // namespace
 
+void probe_in_child(const std::function<void()>& read, const std::string& file, const std::string& what) {
+  double limit_s = 5.0;
+  if (const char* env = std::getenv("LOOM_HDF5_READ_TIMEOUT")) {
+    char*        end = nullptr;
+    const double v   = std::strtod(env, &end);
+    if (end == env || *end != '\0' || !(v > 0 && v <= 3600))
+      fail("LOOM_HDF5_READ_TIMEOUT must be a number of seconds in (0, 3600], got '{}'", echo(env));
+    limit_s = v;
+  }
+  const pid_t child = ::fork();
+  if (child < 0) return;  // cannot fork: read unguarded, as before
+  if (child == 0) {
+    int code = 0;
+    try {
+      read();
+    } catch (...) {
+      code = 1;  // a clean error: the parent's own read reports it
+    }
+    ::_exit(code);  // no atexit handlers, no HDF5 shutdown: the parent owns the library's state
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(limit_s);
+  int        status   = 0;
+  auto       wait_ms  = std::chrono::microseconds(200);
+  while (::waitpid(child, &status, WNOHANG) == 0) {
+    if (std::chrono::steady_clock::now() > deadline) {
+      ::kill(child, SIGKILL);
+      ::waitpid(child, &status, 0);
+      fail("{}: {}: HDF5 did not finish within {} s (a damaged file; LOOM_HDF5_READ_TIMEOUT sets the limit)", file,
+           what, limit_s);
+    }
+    std::this_thread::sleep_for(wait_ms);
+    wait_ms = std::min(wait_ms * 2, std::chrono::microseconds(20000));
+  }
+  if (WIFSIGNALED(status))
+    fail("{}: {}: HDF5 crashed reading it (signal {}): a damaged file", file, what, WTERMSIG(status));
+}
+
 void quiet() {
+  // Before the library's first call: no HDF5 shutdown at exit. loom closes each file itself; after a
+  // failed write (a full disk) the file cannot be closed, and the exit-time shutdown retried its
+  // flush and crashed (SIGSEGV after the error was printed, issue 29).
+  static const bool no_shutdown_at_exit = [] { return H5dont_atexit() >= 0; }();
+  (void)no_shutdown_at_exit;
   H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
 }
 
@@ -166,6 +226,7 @@ std::string read_attr_str(hid_t obj, const std::string& object, const std::strin
     Handle mem = string_type(true);
     H5Tset_cset(mem, H5Tget_cset(type));  // HDF5 does not convert between ASCII and UTF-8
     char* p = nullptr;
+    probe_in_child([&] { check(H5Aread(attr, mem, &p), file, what); }, file, what);
     check(H5Aread(attr, mem, &p), file, what);
     std::string s = p != nullptr ? p : "";
     H5free_memory(p);
@@ -216,6 +277,8 @@ std::vector<std::string> read_strings(hid_t loc, const std::string& path, const 
     Handle mem = string_type(true);
     H5Tset_cset(mem, H5Tget_cset(type));
     std::vector<char*> ptrs(n, nullptr);
+    probe_in_child([&] { check(H5Dread(ds, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), file, "cannot read " + path); },
+                   file, "reading " + path);
     check(H5Dread(ds, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), file,
           "cannot read " + path);
     for (char* p : ptrs) out.emplace_back(p != nullptr ? p : "");

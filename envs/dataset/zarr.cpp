@@ -6,6 +6,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "common/config.h"
 #include "common/error.h"
 
 namespace loom::envs {
@@ -25,13 +26,8 @@ std::vector<char> read_file(const fs::path& p) {
 ZarrArray ZarrArray::open(const fs::path& dir) {
   const fs::path meta_path = dir / ".zarray";
   if (!fs::exists(meta_path)) fail("{} not found (expected a Zarr v2 array directory)", meta_path.string());
-  nlohmann::json meta;
-  try {
-    const auto bytes = read_file(meta_path);
-    meta             = nlohmann::json::parse(bytes.begin(), bytes.end());
-  } catch (const nlohmann::json::exception& e) {
-    fail("{}: not valid JSON ({})", meta_path.string(), e.what());
-  }
+  const auto           bytes = read_file(meta_path);
+  const nlohmann::json meta  = config::parse(std::string(bytes.begin(), bytes.end()), meta_path.string());
   auto field = [&](const char* name) -> const nlohmann::json& {
     if (!meta.contains(name)) fail("{}: missing field '{}'", meta_path.string(), name);
     return meta[name];
@@ -40,17 +36,17 @@ ZarrArray ZarrArray::open(const fs::path& dir) {
   a.dir_ = dir;
   try {
     if (field("zarr_format").get<int>() != 2)
-      fail("{}: field 'zarr_format' is {}, expected 2", meta_path.string(), meta["zarr_format"].dump());
+      fail("{}: field 'zarr_format' is {}, expected 2", meta_path.string(), echo(meta["zarr_format"].dump()));
     a.shape_  = field("shape").get<std::vector<std::int64_t>>();
     a.chunks_ = field("chunks").get<std::vector<std::int64_t>>();
     a.dtype_  = field("dtype").get<std::string>();
     if (field("order").get<std::string>() != "C")
-      fail("{}: field 'order' is {}, expected \"C\"", meta_path.string(), meta["order"].dump());
+      fail("{}: field 'order' is {}, expected \"C\"", meta_path.string(), echo(meta["order"].dump()));
     if (!field("filters").is_null())
       fail("{}: field 'filters' must be null (filters are not supported)", meta_path.string());
     const auto& comp = field("compressor");
     if (!comp.is_object() || comp.value("id", "") != "blosc")
-      fail("{}: field 'compressor' must be Blosc, got {}", meta_path.string(), comp.dump());
+      fail("{}: field 'compressor' must be Blosc, got {}", meta_path.string(), echo(comp.dump()));
   } catch (const nlohmann::json::exception& e) {
     fail("{}: bad field type ({})", meta_path.string(), e.what());
   }

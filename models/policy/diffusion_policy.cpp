@@ -5,6 +5,7 @@
 
 #include "common/error.h"
 #include "common/presets.h"
+#include "models/limits.h"
 #include "ops/ops.h"
 
 namespace loom::models {
@@ -31,6 +32,11 @@ auto one_of(std::initializer_list<T> allowed) {
 auto at_least(int lo) {
   return [lo](int x) { return x >= lo; };
 }
+// A width, count or size: in [lo, hi] (models/limits.h), with the message text to match.
+auto between(int lo, int hi) {
+  return [lo, hi](int x) { return x >= lo && x <= hi; };
+}
+std::string range_text(int lo, int hi) { return fmt::format("in [{}, {}]", lo, hi); }
 bool probability(float p) { return p >= 0.0f && p < 1.0f; }
 
 }  // namespace
@@ -39,13 +45,15 @@ const config::Table<ImageEncoderConfig>& config_table(const ImageEncoderConfig*)
   using C = ImageEncoderConfig;
   return config::make_table<C>([](config::Table<C>& t) {
     t.field("width", &C::width, "ResNet-18 stem channels")
-        .check([](int w) { return w >= 16 && w % 16 == 0; }, "a positive multiple of 16 (GroupNorm groups = channels / 16)");
-    t.field("image_size", &C::image_size, "raw observation side (px)");
+        .check([](int w) { return w >= 16 && w % 16 == 0 && w <= kMaxWidth; },
+               fmt::format("a multiple of 16 in [16, {}] (GroupNorm groups = channels / 16)", kMaxWidth));
+    t.field("image_size", &C::image_size, "raw observation side (px)").check(between(32, kMaxHorizon), range_text(32, kMaxHorizon));
     t.field("crop", &C::crop, "training random crop / inference centre crop (px)");
     t.field("pool", &C::pool, "spatial_softmax (DP) | global_avg")
         .check(one_of<std::string>({"spatial_softmax", "global_avg"}), "\"spatial_softmax\" or \"global_avg\"");
-    t.field("keypoints", &C::keypoints, "spatial-softmax keypoints").check(at_least(1), ">= 1");
-    t.field("feature_dim", &C::feature_dim, "Linear width after the pooling").check(at_least(1), ">= 1");
+    t.field("keypoints", &C::keypoints, "spatial-softmax keypoints").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("feature_dim", &C::feature_dim, "Linear width after the pooling")
+        .check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.check([](const C& m, const std::string& sec) {
       if (m.crop < 32 || m.crop > m.image_size)
         fail("{}: field 'crop' must be in [32, image_size = {}], got {}", sec, m.image_size, m.crop);
@@ -69,12 +77,16 @@ const config::Table<ModalityConfig>& config_table(const ModalityConfig*) {
 const config::Table<FusionConfig>& config_table(const FusionConfig*) {
   using C = FusionConfig;
   return config::make_table<C>([](config::Table<C>& t) {
-    t.field("d_model", &C::d_model, "token width").check(at_least(1), ">= 1");
+    t.field("d_model", &C::d_model, "token width").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.field("heads", &C::heads).check([](const C& f, int h) { return h >= 1 && f.d_model % h == 0; },
                                       "a divisor of 'd_model' (>= 1)");
-    t.field("layers", &C::layers, "pre-LayerNorm encoder layers").check(at_least(0), ">= 0");
-    t.field("ffn_dim", &C::ffn_dim).check(at_least(1), ">= 1");
-    t.field("state_mlp", &C::state_mlp, "hidden widths of the state encoder MLP");
+    t.field("layers", &C::layers, "pre-LayerNorm encoder layers").check(between(0, kMaxLayers), range_text(0, kMaxLayers));
+    t.field("ffn_dim", &C::ffn_dim).check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("state_mlp", &C::state_mlp, "hidden widths of the state encoder MLP")
+        .check([](const std::vector<int>& w) {
+                 return w.size() <= kMaxLayers && std::all_of(w.begin(), w.end(), between(1, kMaxWidth));
+               },
+               fmt::format("at most {} widths, each {}", kMaxLayers, range_text(1, kMaxWidth)));
     t.field("modalities", &C::modalities).check([](const std::vector<ModalityConfig>& m) { return !m.empty(); },
                                                 "a non-empty list");
     t.check([](const C& f, const std::string& sec) {
@@ -93,14 +105,16 @@ const config::Table<CondUnet1dConfig>& config_table(const CondUnet1dConfig*) {
   using C = CondUnet1dConfig;
   return config::make_table<C>([](config::Table<C>& t) {
     t.field("step_embed_dim", &C::step_embed_dim, "diffusion step embedding width")
-        .check([](int d) { return d >= 2 && d % 2 == 0; }, "even and >= 2");
-    t.field("kernel_size", &C::kernel_size).check([](int k) { return k >= 1 && k % 2 == 1; }, "odd and >= 1");
-    t.field("n_groups", &C::n_groups, "GroupNorm groups").check(at_least(1), ">= 1");
+        .check([](int d) { return d >= 2 && d % 2 == 0 && d <= kMaxWidth; }, fmt::format("even and in [2, {}]", kMaxWidth));
+    t.field("kernel_size", &C::kernel_size)
+        .check([](int k) { return k >= 1 && k % 2 == 1 && k <= kMaxHorizon; }, fmt::format("odd and in [1, {}]", kMaxHorizon));
+    t.field("n_groups", &C::n_groups, "GroupNorm groups").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.field("down_dims", &C::down_dims, "channels per level")
         .check([](const C& u, const std::vector<int>& d) {
-                 return !d.empty() && std::all_of(d.begin(), d.end(), [&](int x) { return x > 0 && x % u.n_groups == 0; });
+                 return !d.empty() && d.size() <= kMaxLayers && u.n_groups >= 1 &&
+                        std::all_of(d.begin(), d.end(), [&](int x) { return x > 0 && x <= kMaxWidth && x % u.n_groups == 0; });
                },
-               "a non-empty list of positive multiples of 'n_groups'");
+               fmt::format("a list of 1 to {} multiples of 'n_groups', each in [1, {}]", kMaxLayers, kMaxWidth));
     t.field("cond_predict_scale", &C::cond_predict_scale, "FiLM scale and bias (else bias only)");
   });
 }
@@ -108,10 +122,10 @@ const config::Table<CondUnet1dConfig>& config_table(const CondUnet1dConfig*) {
 const config::Table<TransformerBackboneConfig>& config_table(const TransformerBackboneConfig*) {
   using C = TransformerBackboneConfig;
   return config::make_table<C>([](config::Table<C>& t) {
-    t.field("n_layer", &C::n_layer, "decoder layers").check(at_least(1), ">= 1");
-    t.field("n_head", &C::n_head, "attention heads").check(at_least(1), ">= 1");
+    t.field("n_layer", &C::n_layer, "decoder layers").check(between(1, kMaxLayers), range_text(1, kMaxLayers));
+    t.field("n_head", &C::n_head, "attention heads").check(between(1, kMaxLayers), range_text(1, kMaxLayers));
     t.field("n_emb", &C::n_emb, "token width")
-        .check([](const C& c, int n) { return n >= 2 && n % 2 == 0 && n % c.n_head == 0; },
+        .check([](const C& c, int n) { return n >= 2 && n <= kMaxWidth && n % 2 == 0 && c.n_head >= 1 && n % c.n_head == 0; },
                "even and a multiple of 'n_head' (the sinusoidal time embedding has n_emb / 2 frequencies)");
     t.field("p_drop_emb", &C::p_drop_emb, "embedding dropout (training)").check(probability, "in [0, 1)");
     t.field("p_drop_attn", &C::p_drop_attn, "attention/residual/FFN dropout (training)").check(probability, "in [0, 1)");
@@ -120,15 +134,18 @@ const config::Table<TransformerBackboneConfig>& config_table(const TransformerBa
         .check([](bool b) { return b; }, "true (the time token; DP's encoder-only form with time as an input token is not implemented)");
     t.field("obs_as_cond", &C::obs_as_cond)
         .check([](bool b) { return b; }, "true (observation tokens; DP's inpainting form is not implemented)");
-    t.field("n_cond_layers", &C::n_cond_layers, "0: the condition MLP; > 0: encoder layers").check(at_least(0), ">= 0");
+    t.field("n_cond_layers", &C::n_cond_layers, "0: the condition MLP; > 0: encoder layers")
+        .check(between(0, kMaxLayers), range_text(0, kMaxLayers));
   });
 }
 
 const config::Table<NoiseSchedulerConfig>& config_table(const NoiseSchedulerConfig*) {
   using C = NoiseSchedulerConfig;
   return config::make_table<C>([](config::Table<C>& t) {
-    t.field("num_train_timesteps", &C::num_train_timesteps);
-    t.field("beta_schedule", &C::beta_schedule, "squaredcos_cap_v2 | linear");
+    t.field("num_train_timesteps", &C::num_train_timesteps)
+        .check(between(1, kMaxTrainTimesteps), range_text(1, kMaxTrainTimesteps));
+    t.field("beta_schedule", &C::beta_schedule, "squaredcos_cap_v2 | linear")
+        .check(one_of<std::string>({"squaredcos_cap_v2", "linear"}), "\"squaredcos_cap_v2\" or \"linear\"");
     t.field("clip_sample", &C::clip_sample, "clip the predicted x0");
   });
 }
@@ -141,15 +158,16 @@ const config::Table<PolicyConfig>& config_table(const PolicyConfig*) {
     t.field("backbone", &C::backbone, "unet | transformer")
         .check(one_of<std::string>({"unet", "transformer"}), "\"unet\" or \"transformer\"");
     t.field("horizon", &C::horizon, "predicted actions per sample (Tp)")
-        .check([](int h) { return h >= 4 && h % 4 == 0; }, "a positive multiple of 4");
+        .check([](int h) { return h >= 4 && h % 4 == 0 && h <= kMaxHorizon; }, fmt::format("a multiple of 4 in [4, {}]", kMaxHorizon));
     t.field("n_obs_steps", &C::n_obs_steps, "observation steps conditioned on (To)")
         .check([](const C& c, int n) { return n >= 1 && n <= c.horizon; }, "in [1, horizon]");
     t.field("n_action_steps", &C::n_action_steps, "actions executed per call (Ta)")
         .check([](const C& c, int n) { return n >= 1 && c.n_obs_steps - 1 + n <= c.horizon; },
                "in [1, horizon - n_obs_steps + 1]");
-    t.field("action_dim", &C::action_dim).check(at_least(1), ">= 1");
-    t.field("obs_dim", &C::obs_dim, "low-dim state width").check(at_least(1), ">= 1");
-    t.field("agent_dim", &C::agent_dim, "agent position width beside the image").check(at_least(1), ">= 1");
+    t.field("action_dim", &C::action_dim).check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("obs_dim", &C::obs_dim, "low-dim state width").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("agent_dim", &C::agent_dim, "agent position width beside the image")
+        .check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.field("image", &C::image, "image encoder (image and privileged regimes)");
     t.field("fusion", &C::fusion, "fusion block (privileged regime)");
     // Only the chosen backbone's section is written (the resolved config says what was built);

@@ -1,6 +1,10 @@
 #include "runtime/eval/policy_runner.h"
 
+#include <algorithm>
+
+#include "common/config.h"
 #include "common/error.h"
+#include "graph/checkpoint.h"
 #include "graph/program.h"
 #include "graph/rng.h"
 #include "graph/safetensors.h"
@@ -39,26 +43,35 @@ struct PolicyRunner::Impl {
     const auto file = graph::read_safetensors(path);
     const auto md   = file.metadata.find("config");
     if (md == file.metadata.end()) fail("{}: not a loom training checkpoint (no 'config' metadata)", path.string());
-    nlohmann::json config;
-    try {
-      config = nlohmann::json::parse(md->second);
-    } catch (const nlohmann::json::exception& e) {
-      fail("{}: checkpoint config is not valid JSON ({})", path.string(), e.what());
-    }
-    if (!config.contains("policy") || !config.contains("normalizer"))
+    const nlohmann::json config = config::parse(md->second, path.string() + ": checkpoint config");
+    if (!config.is_object() || !config.contains("policy") || !config.contains("normalizer"))
       fail("{}: checkpoint config lacks 'policy' or 'normalizer'", path.string());
     cfg   = models::PolicyConfig::from_json(config["policy"], path.string() + ": policy");
     norm  = PolicyNormalizers::from_json(config["normalizer"], path.string() + ": normalizer");
+    // one entry per action dimension: 1 or 4 entries for 2-D actions would broadcast unseen
+    if (norm.action.scale.size() != static_cast<std::size_t>(cfg.action_dim))
+      fail("{}: normalizer 'action' has {} entries, the policy's action_dim is {}", path.string(), norm.action.scale.size(),
+           cfg.action_dim);
     sched = models::NoiseScheduler(cfg.scheduler);
-    if (auto s = file.metadata.find("step"); s != file.metadata.end()) step = std::stoll(s->second);
+    if (file.metadata.count("step")) step = graph::checkpoint_counter(path.string(), file.metadata, "step");
 
+    // a run trained with EMA has "ema_updates" metadata and ema.* tensors; one without has neither
+    const bool has_ema = file.metadata.count("ema_updates") > 0 ||
+                         std::any_of(file.tensors.begin(), file.tensors.end(),
+                                     [](const graph::SafeTensor& t) { return t.name.rfind("ema.", 0) == 0; });
+    const bool with_ema = use_ema && has_ema;
     auto load = [&](graph::ParamStore& store, graph::Graph& graph) {
       store.init_from(graph, 0);
       for (auto& e : store) {
-        const graph::SafeTensor* t = use_ema ? file.find("ema." + e.name) : nullptr;
-        if (t == nullptr) t = file.find(e.name);
-        if (t == nullptr) fail("{}: missing tensor '{}'", path.string(), e.name);
-        if (t->shape != e.shape) fail("{}: tensor '{}' has the wrong shape", path.string(), t->name);
+        // EMA weights for every parameter or for none: never a fallback from a missing EMA tensor to
+        // the raw weight, which would mix the two sets unseen
+        const std::string        name = with_ema ? "ema." + e.name : e.name;
+        const graph::SafeTensor* t    = file.find(name);
+        if (t == nullptr)
+          fail("{}: missing tensor '{}'{}", path.string(), name,
+               with_ema ? " (the checkpoint holds EMA weights, so every parameter needs one)" : "");
+        if (t->shape != e.shape)
+          fail("{}: tensor '{}' has shape {}, the policy expects {}", path.string(), name, t->shape.str(), e.shape.str());
         std::copy(t->data.begin(), t->data.end(), e.value.data());
       }
     };

@@ -36,7 +36,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
     fail("a study needs at least one regime, one demonstration count and one seed");
   const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
   const auto reader  = envs::DatasetReader::open(cfg.dataset);
-  fs::create_directories(cfg.out);
+  ensure_output_dir(cfg.out, "--out");
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
                           {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
                           {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};

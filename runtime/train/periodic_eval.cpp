@@ -18,14 +18,17 @@ const config::Table<PeriodicEvalConfig>& config_table(const PeriodicEvalConfig*)
   return config::make_table<C>([](config::Table<C>& t) {
     t.field("every", &C::every, "optimizer steps between evaluations; 0 = off")
         .check([](std::int64_t v) { return v >= 0; }, ">= 0 (0 = off)");
-    t.field("test_episodes", &C::test_episodes, "test seeds 100000, 100001, ...");
-    t.field("train_episodes", &C::train_episodes, "train seeds 0, 1, ...");
-    t.field("max_steps", &C::max_steps, "env steps per episode").check([](int v) { return v >= 1; }, ">= 1");
+    t.field("test_episodes", &C::test_episodes, "test seeds 100000, 100001, ...")
+        .check([](int v) { return v >= 0 && v <= 100000; }, "in [0, 100000]");
+    t.field("train_episodes", &C::train_episodes, "train seeds 0, 1, ...")
+        .check([](int v) { return v >= 0 && v <= 100000; }, "in [0, 100000]");
+    t.field("max_steps", &C::max_steps, "env steps per episode")
+        .check([](int v) { return v >= 1 && v <= 1000000; }, "in [1, 1000000]");
     t.field("sampler", &C::sampler, "\"\" (the policy's) | ddpm | ddim")
         .check([](const std::string& s) { return s.empty() || s == "ddpm" || s == "ddim"; },
                "\"\" (the policy's), \"ddpm\" or \"ddim\"");
     t.field("inference_steps", &C::inference_steps, "denoising steps; 0 = the policy's")
-        .check([](int v) { return v >= 0; }, ">= 0 (0 = the policy's)");
+        .check([](int v) { return v >= 0 && v <= 1000; }, "in [0, 1000] (0 = the policy's)");
     t.field("sample_seed", &C::sample_seed, "seed of the evaluation's sampling noise");
     t.check([](const C& c, const std::string& sec) {
       if (c.test_episodes < 0 || c.train_episodes < 0 || c.test_episodes + c.train_episodes < 1)

@@ -1,5 +1,7 @@
 #include "runtime/train/run_dir.h"
 
+#include <spdlog/spdlog.h>
+
 #include <sstream>
 #include <string>
 
@@ -30,7 +32,12 @@ void truncate_metrics(const fs::path& path, std::int64_t step) {
 
 }  // namespace
 
-RunDir::RunDir(fs::path dir) : dir_(std::move(dir)) { fs::create_directories(dir_); }
+RunDir::RunDir(fs::path dir) : dir_(std::move(dir)) {
+  ensure_output_dir(dir_, "run directory");
+  // what a run killed mid-write left (a 70 MB checkpoint temporary each time)
+  const int removed = remove_stale_temps_in(dir_) + remove_stale_temps_in(dir_ / "checkpoints");
+  if (removed > 0) spdlog::info("{}: removed {} stale temporary files of a killed run", dir_.string(), removed);
+}
 
 void RunDir::write_config(const nlohmann::json& config) const {
   write_file_atomically(dir_ / "config.json", config.dump(2) + "\n");

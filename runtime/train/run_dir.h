@@ -1,7 +1,8 @@
 // A training run's directory, the same for every method: config.json (the full resolved config,
 // written atomically), metrics.jsonl (one JSON object per line, "step" in each), and atomic
 // checkpoints. Resuming truncates metrics past the checkpoint's step, so a run killed anywhere and
-// resumed writes exactly the lines an uninterrupted run writes.
+// resumed writes exactly the lines an uninterrupted run writes. Opening a run directory removes the
+// temporaries a killed run left in it and in checkpoints/ (common/atomic_file.h).
 #pragma once
 
 #include <cstdint>

@@ -7,15 +7,17 @@ const config::Table<TrainConfig>& config_table(const TrainConfig*) {
   return config::make_table<C>([](config::Table<C>& t) {
     auto positive = [](auto v) { return v >= 1; };
     auto non_negative = [](auto v) { return v >= 0; };
-    t.field("batch_size", &C::batch_size, "windows per optimizer step").check(positive, ">= 1");
+    // upper bounds where a value beyond them can only be a typo or hostile input
+    t.field("batch_size", &C::batch_size, "windows per optimizer step")
+        .check([](auto v) { return v >= 1 && v <= 65536; }, "in [1, 65536]");
     t.field("steps", &C::steps, "optimizer steps").check(positive, ">= 1");
-    t.field("lr", &C::lr, "AdamW learning rate after warm-up").check([](double v) { return v > 0; }, "> 0");
-    t.field("beta1", &C::beta1, "AdamW beta1");
-    t.field("beta2", &C::beta2, "AdamW beta2");
+    t.field("lr", &C::lr, "AdamW learning rate after warm-up").check([](double v) { return v > 0 && v <= 1; }, "in (0, 1]");
+    t.field("beta1", &C::beta1, "AdamW beta1").check([](double v) { return v >= 0 && v < 1; }, "in [0, 1)");
+    t.field("beta2", &C::beta2, "AdamW beta2").check([](double v) { return v >= 0 && v < 1; }, "in [0, 1)");
     t.field("weight_decay", &C::weight_decay, "unet: every parameter; transformer: Linear/attention weights")
-        .check(non_negative, ">= 0");
+        .check([](double v) { return v >= 0 && v <= 1; }, "in [0, 1]");
     t.field("obs_encoder_weight_decay", &C::obs_encoder_weight_decay, "transformer backbone: the observation encoder's")
-        .check(non_negative, ">= 0");
+        .check([](double v) { return v >= 0 && v <= 1; }, "in [0, 1]");
     t.field("warmup_steps", &C::warmup_steps, "linear LR warm-up steps").check(non_negative, ">= 0");
     t.field("ema", &C::ema, "keep DP's EMA of the weights");
     t.field("checkpoint_every", &C::checkpoint_every, "steps between checkpoints").check(positive, ">= 1");

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 
+#include "common/config.h"
 #include "common/error.h"
 #include "graph/checkpoint.h"
 #include "graph/program.h"
@@ -92,13 +93,19 @@ TrainResult train_policy(const Task& task, const models::PolicyConfig& policy, c
   std::int64_t      s = 0;
   if (resume && run.has_checkpoint()) {
     load_checkpoint(run.checkpoint(), ck);
-    const auto saved = nlohmann::json::parse(ck.config);
+    const auto what  = run.checkpoint().string();
+    const auto saved = config::parse(ck.config, what + ": config metadata");
+    for (const char* key : {"policy", "train", "normalizer"})
+      if (!saved.is_object() || !saved.contains(key))
+        fail("{}: config metadata lacks '{}' (not a checkpoint of `loom train`?)", what, key);
+    if (ck.step > tc.steps)
+      fail("{}: checkpoint step {} is past train.steps = {}; resume needs a step in [0, train.steps]", what, ck.step,
+           tc.steps);
     // Compared after a parse, so a checkpoint written before a config field existed (its default) resumes.
-    const auto what = run.checkpoint().string();
     if (models::PolicyConfig::from_json(saved.at("policy"), what).to_json() != run_config.at("policy") ||
         TrainConfig::from_json(saved.at("train"), what).to_json() != run_config.at("train") ||
         PolicyNormalizers::from_json(saved.at("normalizer"), what).to_json() != run_config.at("normalizer") ||
-        saved.value("task", "pusht") != task.name)
+        saved.value("task", nlohmann::json("pusht")) != nlohmann::json(task.name))
       fail("{}: its task, policy/train config or normalizer differs from this run's; resume needs the same config and data",
            what);
     s = ck.step;

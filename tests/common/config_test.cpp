@@ -118,7 +118,7 @@ TEST(Config, WrongTypeNamesKeyAndExpectation) {
 TEST(Config, OutOfRangeNamesKeyAndRange) {
   Json t = config::to_json(runtime::TrainConfig{});
   t["eval"]["max_steps"] = 0;
-  EXPECT_ERROR(config::from_json<runtime::TrainConfig>(t, "t.json"), "t.json.eval: field 'max_steps' must be >= 1, got 0");
+  EXPECT_ERROR(config::from_json<runtime::TrainConfig>(t, "t.json"), "t.json.eval: field 'max_steps' must be in [1, 1000000], got 0");
   Json c = config::to_json(envs::cloth::ClothRunConfig{});
   c["env"]["physics"]["areal_density"] = -0.2;
   EXPECT_ERROR(config::from_json<envs::cloth::ClothRunConfig>(c, "c.json"),
@@ -133,6 +133,69 @@ TEST(Config, DuplicateKeysAreErrors) {
   EXPECT_ERROR(config::parse(R"({"a": [1, {"b": 1, "b": 2}]})", "d.json"), "duplicate key 'a[1].b'");
   EXPECT_EQ(config::parse(R"({"a": {"b": 1}, "c": {"b": 2}})", "ok.json")["c"]["b"], 2);  // same key, other objects
   EXPECT_ERROR(config::parse("{\"a\": ", "bad.json"), "bad.json: not valid JSON");
+}
+
+// issue 29: values that overflowed or allocated gigabytes downstream (obs_dim 2^31-1, a 2^30-wide
+// step embedding, 2^31-1 train timesteps: 5 GB in 5 s at evaluation, 0 groups: SIGFPE) and
+// optimizer settings outside their meaning are range errors naming the field.
+TEST(Config, AbsurdSizesAndOptimizerSettingsAreRangeErrors) {
+  const Json base = config::to_json(runtime::TrainRunConfig{});
+  struct Case {
+    std::vector<std::string> path;
+    Json                     value;
+    std::string              needle;
+  };
+  const Case all[] = {
+      {{"policy", "obs_dim"}, 2147483647, "field 'obs_dim' must be in [1, 16384], got 2147483647"},
+      {{"policy", "unet", "step_embed_dim"}, 1 << 30, "field 'step_embed_dim' must be even and in [2, 16384]"},
+      {{"policy", "unet", "n_groups"}, 0, "field 'n_groups' must be in [1, 16384], got 0"},
+      {{"policy", "scheduler", "num_train_timesteps"}, 2147483647, "field 'num_train_timesteps' must be in [1, 1000]"},
+      {{"policy", "horizon"}, 1 << 20, "field 'horizon' must be a multiple of 4 in [4, 1024]"},
+      {{"policy", "scheduler", "beta_schedule"}, "cosine", "field 'beta_schedule' must be \"squaredcos_cap_v2\" or"},
+      {{"train", "beta1"}, 1.5, "field 'beta1' must be in [0, 1), got 1.5"},
+      {{"train", "beta2"}, -0.1, "field 'beta2' must be in [0, 1), got -0.1"},
+      {{"train", "lr"}, 100, "field 'lr' must be in (0, 1], got 100"},
+      {{"train", "batch_size"}, 1 << 30, "field 'batch_size' must be in [1, 65536]"},
+  };
+  for (const Case& c : all) {
+    Json j  = base;
+    Json* at = &j;
+    for (const auto& k : c.path) at = &(*at)[k];
+    *at = c.value;
+    EXPECT_ERROR(config::from_json<runtime::TrainRunConfig>(j, "run.json:"), c.needle);
+  }
+}
+
+// issue 29: 10k-100k levels of nesting overflowed the stack (the error message printed the value
+// recursively); parse() stops at kMaxDepth, in files and in --set values alike
+TEST(Config, DeeplyNestedJsonIsAnError) {
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');
+  EXPECT_ERROR(config::parse(R"({"policy": {"obs_dim": )" + deep + "}}", "deep.json"),
+               "deep.json: JSON nested deeper than 64 levels (at policy.obs_dim[0][0]");
+  EXPECT_ERROR(config::with_sets(runtime::TrainRunConfig{}, {"train.steps=" + deep}), "nested deeper than 64 levels");
+  EXPECT_NO_THROW(config::parse(std::string(64, '[') + std::string(64, ']'), "ok.json"));
+}
+
+// issue 29: an echoed value is cut to 80 characters and its control characters escaped, so a 1 MB
+// field gives a short line and a terminal escape in a file stays inert
+TEST(Config, ErrorLinesCapAndEscapeEchoedValues) {
+  Json j = config::to_json(runtime::TrainRunConfig{});
+  j["policy"]["sampler"] = std::string(1 << 20, 'x');
+  std::string msg = error_of([&] { config::from_json<runtime::TrainRunConfig>(j, "big.json:"); });
+  EXPECT_NE(msg.find("field 'sampler' must be"), std::string::npos) << msg.substr(0, 300);
+  EXPECT_NE(msg.find("... (1048578 bytes)"), std::string::npos) << msg.substr(0, 300);  // the dump's quotes count
+  EXPECT_LT(msg.size(), 300u);
+  j = config::to_json(runtime::TrainRunConfig{});
+  j["policy"]["sampler"] = "\x1b[2J\nrm -rf";
+  j["policy"]["bad\rkey"] = 1;
+  msg = error_of([&] { config::from_json<runtime::TrainRunConfig>(j, "esc.json:"); });
+  EXPECT_NE(msg.find("unknown field 'bad\\rkey'"), std::string::npos) << msg;
+  j["policy"].erase("bad\rkey");
+  msg = error_of([&] { config::from_json<runtime::TrainRunConfig>(j, "esc.json:"); });
+  EXPECT_NE(msg.find("\\u001b[2J\\nrm"), std::string::npos) << msg;  // dump() escapes inside JSON strings
+  EXPECT_EQ(echo("a\x1b\n\tb"), "a\\x1b\\n\\tb");
+  EXPECT_EQ(echo(std::string(100, 'y')), std::string(80, 'y') + "... (100 bytes)");
+  EXPECT_EQ(escape_controls("ok\x7f"), "ok\\x7f");
 }
 
 TEST(Config, SetOverridesNestedKeys) {

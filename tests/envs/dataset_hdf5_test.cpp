@@ -335,6 +335,64 @@ TEST(Hdf5Dataset, MissingDemoGroupIsNamed) {
   expect_error([&] { write_dataset(path.parent_path(), make_dataset()); }, {"is a directory"});
 }
 
+// issue 29: a demo group holding a hard or soft link back to itself sent the key walk into an
+// endless recursion (7 GB in 40 s); links other than hard ones, and groups reached twice, are errors
+TEST(Hdf5Dataset, LinkCyclesAreErrorsNotEndlessWalks) {
+  const fs::path path = test::scratch_dir() / "cycle.h5";
+  write_dataset(path, make_dataset());
+  {
+    const hid_t f = H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+    ASSERT_GE(H5Lcreate_hard(f, "/data/demo_0", f, "/data/demo_0/obs/loop", H5P_DEFAULT, H5P_DEFAULT), 0);
+    ASSERT_GE(H5Lcreate_soft("/data/demo_1", f, "/data/demo_1/back", H5P_DEFAULT, H5P_DEFAULT), 0);
+    H5Fclose(f);
+  }
+  const auto r = DatasetReader::open(path);
+  expect_error([&] { r.keys("demo_0"); }, {"cycle.h5", "/data/demo_0/obs/loop links to a group already seen"});
+  expect_error([&] { r.read_demo("demo_1"); }, {"cycle.h5", "/data/demo_1/back is a soft link"});
+  EXPECT_EQ(r.keys("demo_2").size(), 4u);  // the untouched demo still reads
+}
+
+// issue 29: 64 zero bytes in the global heap (where the variable-length string attributes live)
+// sent libhdf5 into an endless loop inside H5Aread; the read is probed in a child process first
+TEST(Hdf5Dataset, DamagedGlobalHeapIsAnErrorNotAHang) {
+  const fs::path path = test::scratch_dir() / "heap.h5";
+  write_dataset(path, make_dataset());
+  std::string bytes = test::slurp(path);
+  const auto  heap  = bytes.find("GCOL");
+  ASSERT_NE(heap, std::string::npos);
+  std::fill_n(bytes.begin() + static_cast<std::ptrdiff_t>(heap + 16), 64, '\0');  // the first object's header on
+  std::ofstream(path, std::ios::binary | std::ios::trunc) << bytes;
+  ::setenv("LOOM_HDF5_READ_TIMEOUT", "0.5", 1);
+  const auto t0 = std::chrono::steady_clock::now();
+  expect_error([&] { DatasetReader::open(path); }, {"heap.h5", "attribute 'task' of /data", "HDF5 did not finish within 0.5 s"});
+  ::unsetenv("LOOM_HDF5_READ_TIMEOUT");
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(10));
+}
+
+// issue 29: a dataset declaring a huge shape with no data threw std::bad_alloc (exit 3)
+TEST(Hdf5Dataset, HugeOrUnwrittenArraysAreErrorsBeforeAllocating) {
+  const fs::path path = test::scratch_dir() / "huge.h5";
+  write_dataset(path, make_dataset());
+  {
+    const hid_t f = H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+    for (const auto& [name, width] : {std::pair{"/data/demo_0/obs/huge", hsize_t{1} << 40}, std::pair{"/data/demo_0/obs/empty", hsize_t{1} << 20}}) {
+      const hsize_t dims[2] = {7, width};
+      const hid_t   space   = H5Screate_simple(2, dims, nullptr);
+      const hid_t   dcpl    = H5Pcreate(H5P_DATASET_CREATE);
+      const hsize_t chunk[2] = {1, 1024};
+      H5Pset_chunk(dcpl, 2, chunk);
+      H5Dclose(H5Dcreate2(f, name, H5T_IEEE_F32LE, space, H5P_DEFAULT, dcpl, H5P_DEFAULT));
+      H5Pclose(dcpl);
+      H5Sclose(space);
+    }
+    H5Fclose(f);
+  }
+  const auto r = DatasetReader::open(path);
+  expect_error([&] { r.read_demo("demo_0", {"obs/huge"}); }, {"huge.h5", "/data/demo_0/obs/huge has shape 7 x 1099511627776",
+                                                              "more than the 64 GB"});
+  expect_error([&] { r.read_demo("demo_0", {"obs/empty"}); }, {"/data/demo_0/obs/empty", "no data written"});
+}
+
 TEST(Hdf5Dataset, TruncatedFileIsAClearError) {
   const fs::path path = test::scratch_dir() / "cut.h5";
   write_dataset(path, make_dataset());

@@ -3,12 +3,15 @@
 // one-line error naming the file or field and leaves no output file.
 #include <blosc.h>
 #include <gtest/gtest.h>
+#include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <set>
 
 #include "common/error.h"
 #include "common/shared_data.h"
@@ -293,6 +296,39 @@ TEST(ZarrImport, BadInputIsAOneLineErrorAndLeavesNoFile) {
       EXPECT_NE(last.find(n), std::string::npos) << c.name << ": '" << last << "' lacks " << n;
     EXPECT_TRUE(fs::is_empty(dir / "out")) << c.name << ": output left behind";
   }
+}
+
+// issue 29: on a full disk (here a 4 KB file-size limit: writes past it fail with EFBIG) the
+// error was printed, then HDF5's shutdown at exit crashed with SIGSEGV; its message held newlines
+TEST(ZarrImport, FullDiskIsAOneLineErrorAndACleanExit) {
+  const fs::path dir = test::scratch_dir();
+  TinyZarr{}.write(dir / "zarr");
+  fs::create_directories(dir / "out");
+  const auto r = test::run_loom_with_file_limit({"import", (dir / "zarr").string(), "--out", (dir / "out/x.h5").string()},
+                                                4096);
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  const std::string last = r.err.substr(r.err.rfind("loom: error: ") == std::string::npos ? 0 : r.err.rfind("loom: error: "));
+  EXPECT_NE(last.find("File too large"), std::string::npos) << r.err;
+  EXPECT_EQ(std::count(last.begin(), last.end(), '\n'), 1) << "one line: " << last;
+  EXPECT_TRUE(fs::is_empty(dir / "out")) << "output or temporary left behind";
+}
+
+// issue 29, item 3: a write killed mid-way leaves ".<stem>.tmp.<pid>.<n>.h5"; the next write of
+// the same file removes those whose process is gone, and nothing else
+TEST(ZarrImport, StaleTemporariesOfTheOutputAreRemoved) {
+  const fs::path dir = test::scratch_dir();
+  TinyZarr{}.write(dir / "zarr");
+  fs::create_directories(dir / "out");
+  const std::string live = ".x.tmp." + std::to_string(::getpid()) + ".0.h5";  // this test process: alive
+  for (const std::string& name : std::vector<std::string>{".x.tmp.999999999.0.h5", ".x.tmp.999999999.3.h5", live, ".y.tmp.999999999.0.h5",
+                                 ".x.tmp.999999999.0.txt", "x.tmp.999999999.0.h5"})
+    std::ofstream(dir / "out" / name) << "partial";
+  const auto r = test::run_loom({"import", (dir / "zarr").string(), "--out", (dir / "out/x.h5").string()});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::set<std::string> left;
+  for (const auto& e : fs::directory_iterator(dir / "out")) left.insert(e.path().filename().string());
+  EXPECT_EQ(left, (std::set<std::string>{"x.h5", live, ".y.tmp.999999999.0.h5", ".x.tmp.999999999.0.txt",
+                                         "x.tmp.999999999.0.h5"}));
 }
 
 TEST(ZarrImport, CorruptChunkOfTheRealDatasetLeavesNoFile) {

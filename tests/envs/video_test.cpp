@@ -2,6 +2,8 @@
 #include "envs/video.h"
 
 #include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/resource.h>
 
 #include <opencv2/videoio.hpp>
 
@@ -51,6 +53,34 @@ TEST(Video, WritesH264ThatReadsBackFrameForFrame) {
     ++n;
   }
   EXPECT_EQ(n, 12);
+}
+
+// issue 29: on a full disk OpenCV's writer fails silently and the truncated video was renamed to
+// its final name. A file-size limit (RLIMIT_FSIZE, SIGXFSZ ignored) stands in for the full disk.
+TEST(Video, FullDiskIsAnErrorAndLeavesNothing) {
+  const fs::path dir = test::scratch_dir(), out = dir / "clip.mp4";
+  rlimit saved{};
+  getrlimit(RLIMIT_FSIZE, &saved);
+  struct sigaction ignore {}, old_action{};
+  ignore.sa_handler = SIG_IGN;
+  sigaction(SIGXFSZ, &ignore, &old_action);
+  rlimit limited = saved;
+  limited.rlim_cur = 6000;
+  std::string error;
+  {
+    VideoWriter v(out, {.width = 128, .height = 128, .fps = 10.0});
+    setrlimit(RLIMIT_FSIZE, &limited);
+    for (int t = 0; t < 40; ++t) v.write(gradient_frame(128, 128, t * 7));
+    try {
+      v.finish();
+    } catch (const Error& e) {
+      error = e.what();
+    }
+  }
+  setrlimit(RLIMIT_FSIZE, &saved);
+  sigaction(SIGXFSZ, &old_action, nullptr);
+  EXPECT_NE(error.find("clip.mp4: the file came out truncated"), std::string::npos) << error;
+  EXPECT_EQ(count_entries(dir), 0) << "a truncated video or its temporary was left";
 }
 
 TEST(Video, AbandonedWriterLeavesNothing) {

@@ -123,6 +123,70 @@ TEST(Checkpoint, DamagedFilesAreClearErrors) {
   expect_error(dir / "ok.safetensors", cka, "lacks tensor 'optimizer.exp_avg.");
 }
 
+// A safetensors file from its header text and data_bytes zero bytes of data.
+fs::path raw_safetensors(const fs::path& path, const std::string& header, std::size_t data_bytes) {
+  std::string   bytes(8, '\0');
+  std::uint64_t n = header.size();
+  std::memcpy(bytes.data(), &n, 8);
+  bytes += header + std::string(data_bytes, '\0');
+  std::ofstream(path, std::ios::binary) << bytes;
+  return path;
+}
+
+std::string read_error(const fs::path& p) {
+  try {
+    read_safetensors(p);
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "no error";
+}
+
+// issue 29: element products that overflow int64 (signed overflow in Shape::numel), and one whose
+// byte count wrapped to the 48 bytes present and passed the size check
+TEST(Safetensors, ShapeOverflowIsAnErrorNamingTheTensor) {
+  const fs::path dir = test::scratch_dir();
+  const std::pair<const char*, std::size_t> cases[] = {
+      {"[2097152, 2097152, 2097152]", 0}, {"[3037000500, 3037000500]", 0}, {"[4611686018427387916]", 48},
+      {"[0, 4611686018427387904, 4611686018427387904]", 0}, {"[18446744073709551615]", 0}};
+  int i = 0;
+  for (const auto& [shape, bytes] : cases) {
+    const std::string header = fmt::format(R"({{"big": {{"dtype": "F32", "shape": {}, "data_offsets": [0, {}]}}}})",
+                                           shape, bytes);
+    const std::string msg = read_error(raw_safetensors(dir / fmt::format("s{}.safetensors", i++), header, bytes));
+    EXPECT_NE(msg.find("tensor 'big'"), std::string::npos) << shape << ": " << msg;
+    EXPECT_NE(msg.find("more than 2^48 elements"), std::string::npos) << shape << ": " << msg;
+  }
+  Shape s{1 << 20, 1 << 20};
+  EXPECT_THROW(s.push_back(1 << 20), Error);  // 2^60 elements
+}
+
+// issue 29: a header nested 100k levels deep overflowed the stack when an error message printed it
+TEST(Safetensors, DeeplyNestedHeaderIsAnError) {
+  const fs::path    dir  = test::scratch_dir();
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');
+  for (const std::string& header : {R"({"t": {"dtype": "F32", "shape": )" + deep + R"(, "data_offsets": [0, 4]}})",
+                                    R"({"__metadata__": {"k": )" + deep + "}}"}) {
+    const std::string msg = read_error(raw_safetensors(dir / "deep.safetensors", header, 4));
+    EXPECT_NE(msg.find("nested deeper than 64 levels"), std::string::npos) << msg.substr(0, 300);
+    EXPECT_LT(msg.size(), 400u);
+  }
+}
+
+// issue 29: "1e3" was read as step 1 by evaluation; negative counters resumed training before step 0
+TEST(Checkpoint, StepMetadataMustBeANonNegativeInteger) {
+  const fs::path dir = test::scratch_dir();
+  Model          m;
+  for (const char* step : {"1e3", "-100", "12abc", "", "99999999999999999999"}) {
+    write_safetensors(dir / "ck.safetensors",
+                      {{"down_modules.0.0.blocks.0.block.0.weight", {4, 2, 5}, std::vector<float>(40)},
+                       {"down_modules.0.0.blocks.0.block.0.bias", {4}, std::vector<float>(4)}},
+                      {{"format", "loom-checkpoint-v1"}, {"step", step}, {"config", "{}"}});
+    Checkpoint ck{&m.params};
+    expect_error(dir / "ck.safetensors", ck, fmt::format("metadata 'step' = '{}' is not a non-negative integer", step));
+  }
+}
+
 TEST(Checkpoint, WriteIsAtomic) {
   Model m;
   EXPECT_THROW(save_checkpoint(test::scratch_dir() / "no_such_dir" / "ck.safetensors", {&m.params}), Error);

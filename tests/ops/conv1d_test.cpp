@@ -48,6 +48,18 @@ TEST(Conv1d, FusedBiasMatchesRefGradientsAndTheSeparateAdd) {
   EXPECT_EQ(run(true), run(false));
 }
 
+// issue 29: an empty batch divided by zero when the work was split over output channels
+TEST(Conv1d, EmptyBatchRunsAndWritesNothing) {
+  graph::Graph      g;
+  const Tensor      x = g.input("x", {0, 4, 9}), w = g.input("w", {5, 4, 5});
+  const Tensor      y = ops::conv1d(x, w, 1, 2);
+  graph::ParamStore ps;
+  graph::Program    p(g, {y}, ps);
+  fill_uniform(p.input(w), 9, 0, -1, 1);
+  p.run(graph::SerialParallel{});
+  EXPECT_EQ(p.value(y).size(), 0u);
+}
+
 TEST(Conv1d, DxFastMatchesRefGradientsAndSplits) {  // the transposed convolution, k4 s2 p1
   check_all({.inputs = {{{2, 4, 4}}, {{4, 3, 4}}},
              .build  = [](const std::vector<Tensor>& x) { return ops::conv1d_dx(x[0], x[1], 8, 2, 1); }});

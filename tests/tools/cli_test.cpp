@@ -3,6 +3,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
+
 #include "tests/test_util.h"
 
 namespace loom {
@@ -51,6 +53,21 @@ TEST(Cli, BadValueNamesTheFlag) {
     EXPECT_NE(r.exit_code, 0) << args[0] << " " << args[1];
     EXPECT_NE(r.err.find(args[0]), std::string::npos) << r.err;
     EXPECT_EQ(count_lines(r.err), 1) << r.err;
+  }
+}
+
+// issue 29, item 4: an echoed value is cut and its control characters escaped, whether CLI11 or
+// loom reports it (a 100 KB value gave a 100 KB line; an escape sequence reached the terminal)
+TEST(Cli, ErrorLinesCapAndEscapeEchoedValues) {
+  const std::string big(100000, 'x');
+  for (const auto& args : std::vector<std::vector<std::string>>{{"--log-level", "\x1b[2Jloud\nline", "info"},
+                                                                {"--log-level", big, "info"},
+                                                                {"eval", "--checkpoint", "/dev/null", "--set", "\x1b" + big}}) {
+    const auto r = run_loom(args);
+    EXPECT_NE(r.exit_code, 0);
+    EXPECT_EQ(count_lines(r.err), 1) << r.err.substr(0, 500);
+    EXPECT_LT(r.err.size(), 600u) << r.err.substr(0, 500);
+    EXPECT_EQ(r.err.find('\x1b'), std::string::npos) << r.err.substr(0, 500);
   }
 }
 

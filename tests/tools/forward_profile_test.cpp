@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <sstream>
 
@@ -118,6 +119,42 @@ TEST(ForwardCommand, BadInputsNameTheKeyAndShape) {
     EXPECT_EQ(r.exit_code, 1);
     EXPECT_NE(r.err.find("unknown model 'resnet99' (the zoo has: cond_unet1d, resnet18_gn, transformer_for_diffusion)"),
               std::string::npos) << r.err;
+  }
+}
+
+// issue 29: each of these crashed (SIGFPE, SIGSEGV) or was silently accepted; now one line, exit 1
+TEST(ForwardCommand, HostileConfigsAndInputsAreOneLineErrors) {
+  const std::string unet = R"("global_cond_dim": 6, "diffusion_step_embed_dim": 16, "down_dims": [8, 16, 32], "horizon": 16)";
+  const std::pair<std::string, std::string> configs[] = {
+      {R"({"n_groups": 0, )" + unet + "}", "field 'n_groups' must be in [1, 16384], got 0"},          // was SIGFPE
+      {R"({"input_dim": 2.5, )" + unet + "}", "field 'input_dim' has the wrong type (2.5; expected an integer)"},  // was 2
+      {R"({"diffusion_step_embed_dim": 1073741824, "global_cond_dim": 6})", "must be in [2, 16384], got 1073741824"},
+      {R"({"input_dim": 2, "input_dim": 3, )" + unet + "}", "duplicate key 'input_dim'"},            // was last-wins
+      {R"({"input_dim": )" + std::string(100000, '[') + std::string(100000, ']') + "}",              // was SIGSEGV
+       "nested deeper than 64 levels"}};
+  for (const auto& [config, needle] : configs) {
+    Files f = split_golden();
+    std::ofstream(f.config) << config;
+    expect_error(needle, f, needle);
+  }
+  {  // batch 0 divided by zero in conv1d (SIGFPE)
+    Files f  = split_golden();
+    auto  in = f.ins;
+    for (auto& t : in) {
+      t.shape[0] = 0;
+      t.data     = {};
+    }
+    graph::write_safetensors(f.inputs, in, {});
+    expect_error("batch 0", f, "has batch (dimension 0) 0, expected 1 to 65536");
+  }
+  {  // [2^62 + 12] over 48 bytes: the byte count wrapped past the size check, then became the batch
+    Files             f      = split_golden();
+    const std::string header = R"({"sample": {"dtype": "F32", "shape": [4611686018427387916], "data_offsets": [0, 48]}})";
+    std::string       bytes(8, '\0');
+    const std::uint64_t n = header.size();
+    std::memcpy(bytes.data(), &n, 8);
+    std::ofstream(f.inputs, std::ios::binary) << bytes << header << std::string(48, '\0');
+    expect_error("overflowing shape", f, "tensor 'sample' has shape [4611686018427387916]: more than 2^48 elements");
   }
 }
 
