@@ -1,6 +1,7 @@
 #include "common/config.h"
 
 #include <fstream>
+#include <set>
 #include <sstream>
 
 namespace loom::config {
@@ -30,7 +31,7 @@ struct Frame {
   bool                  array = false;
   std::size_t           index = 0;  // arrays: the next element
   std::string           key;        // objects: the current key
-  std::vector<std::string> seen;
+  std::set<std::string> seen;  // objects: the keys so far (a header of 10k tensors stays fast)
 };
 
 std::string path_of(const std::vector<Frame>& stack, std::size_t depth) {
@@ -70,13 +71,8 @@ Json parse(const std::string& text, const std::string& source) {
       case E::key: {
         auto&             top = stack.back();
         const std::string k   = parsed.get<std::string>();
-        for (const auto& s : top.seen)
-          if (s == k && duplicate.empty()) {
-            top.key   = k;
-            duplicate = path_of(stack, stack.size());
-          }
-        top.seen.push_back(k);
         top.key = k;
+        if (!top.seen.insert(k).second && duplicate.empty()) duplicate = path_of(stack, stack.size());
         break;
       }
       case E::value: element_done(); break;

@@ -61,7 +61,7 @@ void run_forward(const ForwardOptions& o) {
   }
   if (wts.tensors.size() != g.params().size())
     for (const graph::SafeTensor& st : wts.tensors)
-      if (!ps.contains(st.name)) fail("--weights {}: '{}' is not a parameter of {} with this config", o.weights, st.name, o.model);
+      if (!ps.contains(st.name)) fail("--weights {}: '{}' is not a parameter of {} with this config", o.weights, echo(st.name), o.model);
 
   std::vector<graph::Tensor> outs;
   for (const auto& [name, t] : m.outputs) outs.push_back(t);
@@ -76,7 +76,7 @@ void run_forward(const ForwardOptions& o) {
   }
   for (const graph::SafeTensor& st : inputs.tensors)
     if (std::none_of(m.inputs.begin(), m.inputs.end(), [&](const auto& in) { return in.first == st.name; }))
-      fail("--inputs {}: '{}' is not an input of {} (its inputs: sample, timestep, global_cond)", o.inputs, st.name, o.model);
+      fail("--inputs {}: '{}' is not an input of {} (its inputs: sample, timestep, global_cond)", o.inputs, echo(st.name), o.model);
 
   runtime::TbbParallel par(runtime::max_threads());
   prog.run(par);

@@ -203,7 +203,7 @@ struct DatasetReader::Impl {
 
   void require_demo(const std::string& demo) const {
     if (std::find(demos.begin(), demos.end(), demo) == demos.end())
-      fail("{}: no demo '{}' (the file has demo_0 .. demo_{})", file, demo, demos.size() - 1);
+      fail("{}: no demo '{}' (the file has demo_0 .. demo_{})", file, echo(demo), demos.size() - 1);
   }
 
   // The datasets under a demo group. Only hard links are followed, and each group once: a soft,
@@ -216,13 +216,13 @@ struct DatasetReader::Impl {
       H5L_info_t        link;
       h5::check(H5Lget_info(group, name.c_str(), &link, H5P_DEFAULT), file, "cannot inspect /data/" + key);
       if (link.type != H5L_TYPE_HARD)
-        fail("{}: /data/{} is a {} link; loom datasets hold only groups and datasets (hard links)", file, key,
+        fail("{}: /data/{} is a {} link; loom datasets hold only groups and datasets (hard links)", file, echo(key),
              link.type == H5L_TYPE_SOFT ? "soft" : "external");
       if (h5::is_dataset(group, name)) {
         out.push_back(key);
       } else if (h5::is_group(group, name)) {
         if (std::find(groups_seen.begin(), groups_seen.end(), link.u.address) != groups_seen.end())
-          fail("{}: /data/{} links to a group already seen (a link cycle or alias)", file, key);
+          fail("{}: /data/{} links to a group already seen (a link cycle or alias)", file, echo(key));
         groups_seen.push_back(link.u.address);
         h5::Handle sub = h5::open_group(group, name, file);
         walk(sub, key, out, groups_seen);
@@ -232,7 +232,7 @@ struct DatasetReader::Impl {
 
   Array read_array(hid_t demo_group, const std::string& demo, const std::string& key,
                    std::int64_t rows) const {
-    const std::string object = "/data/" + demo + "/" + key;
+    const std::string object = echo("/data/" + demo + "/" + key);
     if (!h5::is_dataset(demo_group, key)) fail("{}: dataset {} not found", file, object);
     h5::Handle        ds = h5::check(H5Dopen2(demo_group, key.c_str(), H5P_DEFAULT), H5Dclose, file,
                                      "cannot open " + object);
@@ -359,7 +359,7 @@ std::vector<std::string> DatasetReader::subset(const std::string& name) const {
   auto demos = h5::read_strings(m.fid, "mask/" + name, m.file);
   for (const auto& d : demos)
     if (std::find(m.demos.begin(), m.demos.end(), d) == m.demos.end())
-      fail("{}: /mask/{} names demo '{}', which is not in the file", m.file, name, d);
+      fail("{}: /mask/{} names demo '{}', which is not in the file", m.file, name, echo(d));
   return demos;
 }
 
