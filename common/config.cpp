@@ -1,6 +1,7 @@
 #include "common/config.h"
 
 #include <fstream>
+#include <set>
 #include <sstream>
 
 namespace loom::config {
@@ -20,7 +21,7 @@ std::string label(const std::string& section) {
 }
 
 void wrong_type(const std::string& section, const std::string& key, const Json& v, const char* expected) {
-  fail("{} has the wrong type ({}; expected {})", field_name(section, key), v.dump(), expected);
+  fail("{} has the wrong type ({}; expected {})", field_name(section, key), echo(v.dump()), expected);
 }
 
 namespace {
@@ -30,7 +31,7 @@ struct Frame {
   bool                  array = false;
   std::size_t           index = 0;  // arrays: the next element
   std::string           key;        // objects: the current key
-  std::vector<std::string> seen;
+  std::set<std::string> seen;  // objects: the keys so far (a header of 10k tensors stays fast)
 };
 
 std::string path_of(const std::vector<Frame>& stack, std::size_t depth) {
@@ -54,6 +55,8 @@ Json parse(const std::string& text, const std::string& source) {
   };
   const nlohmann::json::parser_callback_t cb = [&](int, nlohmann::json::parse_event_t ev, Json& parsed) {
     using E = nlohmann::json::parse_event_t;
+    if ((ev == E::object_start || ev == E::array_start) && stack.size() >= kMaxDepth)
+      fail("{}: JSON nested deeper than {} levels (at {})", source, kMaxDepth, echo(path_of(stack, stack.size())));
     switch (ev) {
       case E::object_start: stack.push_back({}); break;
       case E::array_start:
@@ -68,13 +71,8 @@ Json parse(const std::string& text, const std::string& source) {
       case E::key: {
         auto&             top = stack.back();
         const std::string k   = parsed.get<std::string>();
-        for (const auto& s : top.seen)
-          if (s == k && duplicate.empty()) {
-            top.key   = k;
-            duplicate = path_of(stack, stack.size());
-          }
-        top.seen.push_back(k);
         top.key = k;
+        if (!top.seen.insert(k).second && duplicate.empty()) duplicate = path_of(stack, stack.size());
         break;
       }
       case E::value: element_done(); break;
@@ -85,9 +83,9 @@ Json parse(const std::string& text, const std::string& source) {
   try {
     j = Json::parse(text, cb);
   } catch (const nlohmann::json::exception& e) {
-    fail("{}: not valid JSON ({})", source, e.what());
+    fail("{}: not valid JSON ({})", source, echo(e.what(), 2 * kEchoMax));
   }
-  if (!duplicate.empty()) fail("{}: duplicate key '{}'", source, duplicate);
+  if (!duplicate.empty()) fail("{}: duplicate key '{}'", source, echo(duplicate));
   return j;
 }
 
@@ -112,10 +110,10 @@ std::vector<Json> split_path(const std::string& path, const std::string& assignm
     }
     if (path[i] == '[') {
       const auto close = path.find(']', i);
-      if (close == std::string::npos) fail("--set {}: unclosed '[' in the key path", assignment);
+      if (close == std::string::npos) fail("--set {}: unclosed '[' in the key path", echo(assignment));
       const std::string n = path.substr(i + 1, close - i - 1);
-      if (n.empty() || n.find_first_not_of("0123456789") != std::string::npos)
-        fail("--set {}: '[{}]' is not a list index", assignment, n);
+      if (n.empty() || n.size() > 9 || n.find_first_not_of("0123456789") != std::string::npos)
+        fail("--set {}: '[{}]' is not a list index", echo(assignment), echo(n));
       out.emplace_back(std::stoull(n));
       i = close + 1;
       continue;
@@ -131,7 +129,7 @@ std::vector<Json> split_path(const std::string& path, const std::string& assignm
 
 void apply_set(Json& j, const std::string& assignment) {
   const auto eq = assignment.find('=');
-  if (eq == std::string::npos || eq == 0) fail("--set {}: expected KEY=VALUE (e.g. train.steps=3)", assignment);
+  if (eq == std::string::npos || eq == 0) fail("--set {}: expected KEY=VALUE (e.g. train.steps=3)", echo(assignment));
   const std::string path = assignment.substr(0, eq), text = assignment.substr(eq + 1);
   const auto        keys = split_path(path, assignment);
   Json*             at   = &j;
@@ -139,11 +137,11 @@ void apply_set(Json& j, const std::string& assignment) {
   for (const auto& k : keys) {
     if (k.is_string()) {
       const auto key = k.get<std::string>();
-      if (!at->is_object()) fail("--set {}: '{}' is not an object, so it has no key '{}'", assignment, done, key);
+      if (!at->is_object()) fail("--set {}: '{}' is not an object, so it has no key '{}'", echo(assignment), echo(done), echo(key));
       if (!at->contains(key)) {
         std::string known;
         for (const auto& [name, v] : at->items()) known += (known.empty() ? "" : ", ") + name;
-        fail("--set {}: unknown key '{}' (known{}: {})", assignment, join(done, key), done.empty() ? "" : " in " + done,
+        fail("--set {}: unknown key '{}' (known{}: {})", echo(assignment), echo(join(done, key)), done.empty() ? "" : " in " + done,
              known);
       }
       at   = &(*at)[key];
@@ -151,18 +149,14 @@ void apply_set(Json& j, const std::string& assignment) {
     } else {
       const auto idx = k.get<std::size_t>();
       if (!at->is_array() || idx >= at->size())
-        fail("--set {}: '{}' has no element [{}] ({})", assignment, done, idx,
+        fail("--set {}: '{}' has no element [{}] ({})", echo(assignment), done, idx,
              at->is_array() ? fmt::format("{} elements", at->size()) : "not a list");
       at = &(*at)[idx];
       done += "[" + std::to_string(idx) + "]";
     }
   }
-  Json value;
-  try {
-    value = Json::parse(text);
-  } catch (const nlohmann::json::exception&) {
-    value = text;  // not JSON: a string (e.g. --set policy.sampler=ddim)
-  }
+  // not JSON: a string (e.g. --set policy.sampler=ddim); JSON goes through parse() for its limits
+  Json value = Json::accept(text) ? parse(text, "--set " + echo(assignment)) : Json(text);
   *at = std::move(value);
 }
 

@@ -7,10 +7,10 @@
 
 #include <algorithm>
 #include <cstring>
-#include <fstream>
 #include <memory>
 #include <string>
 
+#include "common/config.h"
 #include "common/error.h"
 #include "graph/program.h"
 #include "graph/safetensors.h"
@@ -27,24 +27,17 @@ struct ForwardOptions {
   std::string model, config, weights, inputs, out;
 };
 
-nlohmann::json read_config(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) fail("--config: cannot read '{}'", path);
-  try {
-    return nlohmann::json::parse(in);
-  } catch (const nlohmann::json::exception& e) {
-    fail("--config {}: not valid JSON ({})", path, e.what());
-  }
-}
-
 void run_forward(const ForwardOptions& o) {
   const models::ZooEntry&      entry  = models::zoo_find(o.model);
-  const nlohmann::json         config = read_config(o.config);
+  const nlohmann::json         config = config::parse_file(o.config);
   const graph::SafetensorsFile inputs = graph::read_safetensors(o.inputs);
   const graph::SafetensorsFile wts    = graph::read_safetensors(o.weights);
   if (inputs.tensors.empty() || inputs.tensors.front().shape.rank() < 1)
     fail("--inputs {}: holds no tensors with a batch dimension", o.inputs);
   const std::int64_t batch = inputs.tensors.front().shape[0];
+  if (batch < 1 || batch > 65536)
+    fail("--inputs {}: '{}' has batch (dimension 0) {}, expected 1 to 65536", o.inputs, echo(inputs.tensors.front().name),
+         batch);
 
   graph::Graph          g;
   const models::ZooModel m = [&] {
@@ -68,7 +61,7 @@ void run_forward(const ForwardOptions& o) {
   }
   if (wts.tensors.size() != g.params().size())
     for (const graph::SafeTensor& st : wts.tensors)
-      if (!ps.contains(st.name)) fail("--weights {}: '{}' is not a parameter of {} with this config", o.weights, st.name, o.model);
+      if (!ps.contains(st.name)) fail("--weights {}: '{}' is not a parameter of {} with this config", o.weights, echo(st.name), o.model);
 
   std::vector<graph::Tensor> outs;
   for (const auto& [name, t] : m.outputs) outs.push_back(t);
@@ -83,7 +76,7 @@ void run_forward(const ForwardOptions& o) {
   }
   for (const graph::SafeTensor& st : inputs.tensors)
     if (std::none_of(m.inputs.begin(), m.inputs.end(), [&](const auto& in) { return in.first == st.name; }))
-      fail("--inputs {}: '{}' is not an input of {} (its inputs: sample, timestep, global_cond)", o.inputs, st.name, o.model);
+      fail("--inputs {}: '{}' is not an input of {} (its inputs: sample, timestep, global_cond)", o.inputs, echo(st.name), o.model);
 
   runtime::TbbParallel par(runtime::max_threads());
   prog.run(par);
