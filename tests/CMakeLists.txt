@@ -65,6 +65,7 @@ loom_add_test(envs_cloth_test SOURCES envs/cloth_physics_test.cpp envs/cloth_fas
               LIBS loom_cloth SUNDIALS::nvecserial)
 loom_add_test(envs_cloth_env_test SOURCES envs/cloth_env_test.cpp envs/cloth_metric_test.cpp
               envs/cloth_robustness_test.cpp envs/cloth_expert_test.cpp LIBS loom_cloth loom_runtime)
+loom_add_test(envs_cloth_xpbd_test SOURCES envs/cloth_xpbd_test.cpp LIBS loom_cloth loom_runtime)
 loom_add_test(envs_contract_test SOURCES envs/env_contract_test.cpp LIBS loom_envs loom_runtime)
 loom_add_test(envs_cloth_render_test SOURCES envs/cloth_render_test.cpp LIBS loom_cloth)
 loom_add_test(cloth_cli_test SOURCES tools/cloth_cli_test.cpp LIBS loom_common loom_envs loom_dataset)

@@ -2,6 +2,8 @@
 add_library(loom_cloth STATIC
   cloth_model.cpp
   cloth_sundials.cpp
+  cloth_solver.cpp
+  cloth_xpbd.cpp
   fast_nvector.cpp
   line_cholesky.cpp
   precond_linsol.cpp

@@ -23,11 +23,13 @@ namespace {
 
 auto positive = [](auto v) { return v > 0; };
 auto non_negative = [](auto v) { return v >= 0; };
+auto unit = [](double v) { return v >= 0 && v <= 1; };
 
 }  // namespace
 
 const config::EnumNames<Method>& config_enum(const Method*) {
-  static const config::EnumNames<Method> names = {{Method::cvode_bdf, "cvode_bdf"}, {Method::arkode_euler, "arkode_euler"}};
+  static const config::EnumNames<Method> names = {{Method::cvode_bdf, "cvode_bdf"}, {Method::arkode_euler, "arkode_euler"},
+                                                  {Method::xpbd, "xpbd"}};
   return names;
 }
 
@@ -68,7 +70,7 @@ const config::Table<ClothPhysics>& config_table(const ClothPhysics*) {
 const config::Table<IntegratorConfig>& config_table(const IntegratorConfig*) {
   using C = IntegratorConfig;
   return config::make_table<C>([](config::Table<C>& t) {
-    t.field("method", &C::method, "cvode_bdf | arkode_euler");
+    t.field("method", &C::method, "cvode_bdf (the reference) | arkode_euler | xpbd (position-based, cloth_xpbd.h)");
     t.field("substeps", &C::substeps, "arkode_euler: fixed steps per frame").check(positive, ">= 1");
     t.field("retry_factor", &C::retry_factor, "arkode_euler: step multiplier of a redone frame").check(positive, ">= 1");
     t.field("max_newton", &C::max_newton, "Newton iterations per step").check(positive, ">= 1");
@@ -88,6 +90,20 @@ const config::Table<IntegratorConfig>& config_table(const IntegratorConfig*) {
     t.field("precond_bend", &C::precond_bend, "bend springs in the LDLT pattern");
     t.field("reuse_step", &C::reuse_step, "restart from the last step size");
     t.field("fast_vectors", &C::fast_vectors, "loom's vectorized N_Vector operations");
+    t.field("xpbd", &C::xpbd, "method xpbd's settings");
+  });
+}
+
+const config::Table<XpbdConfig>& config_table(const XpbdConfig*) {
+  using C = XpbdConfig;
+  return config::make_table<C>([](config::Table<C>& t) {
+    t.field("substeps", &C::substeps, "per frame (FleX numSubsteps)").check(positive, ">= 1");
+    t.field("iterations", &C::iterations, "Gauss-Seidel sweeps per substep (FleX numIterations)").check(positive, ">= 1");
+    t.field("stretch_stiffness", &C::stretch_stiffness, "FleX stiffness in [0, 1]").check(unit, "in [0, 1]");
+    t.field("bend_stiffness", &C::bend_stiffness, "FleX stiffness in [0, 1]").check(unit, "in [0, 1]");
+    t.field("shear_stiffness", &C::shear_stiffness, "FleX stiffness in [0, 1]").check(unit, "in [0, 1]");
+    t.field("compliance", &C::compliance, "m/N, XPBD compliance of every spring; 0 = FleX").check(non_negative, ">= 0");
+    t.field("sleep_threshold", &C::sleep_threshold, "m/s, FleX sleepThreshold").check(non_negative, ">= 0");
   });
 }
 

@@ -15,6 +15,7 @@ namespace loom::envs::cloth {
 
 const config::Table<ClothPhysics>&      config_table(const ClothPhysics*);
 const config::Table<IntegratorConfig>&  config_table(const IntegratorConfig*);
+const config::Table<XpbdConfig>&        config_table(const XpbdConfig*);
 const config::Table<ClothCamera>&       config_table(const ClothCamera*);
 const config::Table<ClothRenderConfig>& config_table(const ClothRenderConfig*);
 const config::Table<ClothFoldConfig>&   config_table(const ClothFoldConfig*);

@@ -88,7 +88,7 @@ void ClothFold::build_sim(int dimx, int dimy) {
   if (model_ && model_->dimx() == dimx && model_->dimy() == dimy) return;
   integ_.reset();
   model_  = std::make_unique<ClothModel>(dimx, dimy, cfg_.spacing, cfg_.physics);
-  integ_  = std::make_unique<ClothIntegrator>(*model_, cfg_.integrator);
+  integ_  = make_cloth_solver(*model_, cfg_.integrator);
   groups_ = fold_groups(dimx, dimy);
 }
 

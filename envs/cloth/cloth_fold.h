@@ -158,7 +158,7 @@ class ClothFold {
 
   Config                           cfg_;
   std::unique_ptr<ClothModel>      model_;
-  std::unique_ptr<ClothIntegrator> integ_;
+  std::unique_ptr<ClothSolver>     integ_;  // CVODE (the reference) or XPBD, by cfg.integrator.method
   FoldGroups                       groups_;
   Eigen::VectorXd                  init_pos_;
   double                           perf_init_ = -1.0;

@@ -290,6 +290,7 @@ ClothIntegrator::ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg)
   atol.head(3 * n).setConstant(cfg.atol_x);
   atol.tail(3 * n).setConstant(cfg.atol_v);
 
+  LOOM_CHECK(cfg.method != Method::xpbd, "ClothIntegrator is CVODE/ARKODE; method xpbd is ClothXpbd (make_cloth_solver)");
   im.ark = cfg.method == Method::arkode_euler;
   if (im.ark) {
     LOOM_CHECK(cfg.substeps >= 1 && cfg.retry_factor >= 1 && cfg.max_newton >= 1,

@@ -8,6 +8,8 @@
 #include <string>
 
 #include "envs/cloth/cloth_model.h"
+#include "envs/cloth/cloth_solver.h"
+#include "envs/cloth/cloth_xpbd.h"
 
 namespace loom::envs::cloth {
 
@@ -22,7 +24,9 @@ enum class Preconditioner { block_jacobi, sparse_ldlt, line_cholesky };
 // frame_dt / substeps, like FleX's fixed substeps. Measured and rejected for now: Newton fails to
 // converge on lifted/contacting cloth even at 0.6 ms steps, and linearized (one Newton iteration,
 // Baraff-Witkin) steps run away (envs/cloth/README.md, "Fixed-step ARKODE").
-enum class Method { cvode_bdf, arkode_euler };
+// xpbd: not this integrator but the position-based solver of cloth_xpbd.h (FleX's method family,
+// fixed substeps and constraint sweeps), with the settings in IntegratorConfig::xpbd.
+enum class Method { cvode_bdf, arkode_euler, xpbd };
 
 struct IntegratorConfig {
   Method         method        = Method::cvode_bdf;
@@ -45,18 +49,10 @@ struct IntegratorConfig {
   bool           precond_bend  = false;  // bend springs in the LDLT pattern (else lumped on the diagonal)
   bool           reuse_step    = false;  // restart() starts from the last step size (else CVODE's estimate)
   bool           fast_vectors  = true;   // loom's vectorized N_Vector operations (fast_nvector.h); false: SUNDIALS' serial ones
+  XpbdConfig     xpbd;                   // method xpbd: substeps, sweeps, constraint stiffnesses (cloth_xpbd.h)
 };
 
-// Cumulative solver work since construction (summed over CVodeReInit calls).
-struct IntegratorStats {
-  long   steps = 0, rhs_evals = 0, newton_iters = 0, krylov_iters = 0;
-  long   prec_setups = 0, prec_solves = 0, conv_fails = 0, err_fails = 0, reinits = 0;
-  long   retries = 0;       // arkode_euler: frames redone with retry_factor x the substeps
-  double cvode_seconds = 0.0;   // wall time inside CVode() (includes the callbacks below)
-  double rhs_seconds = 0.0, psetup_seconds = 0.0, psolve_seconds = 0.0;
-};
-
-class ClothIntegrator {
+class ClothIntegrator final : public ClothSolver {
  public:
   ClothIntegrator(ClothModel& model, const IntegratorConfig& cfg);
   ~ClothIntegrator();
@@ -64,26 +60,26 @@ class ClothIntegrator {
   ClothIntegrator& operator=(const ClothIntegrator&) = delete;
 
   // The state [x (3n) | v (3n)], a view of SUNDIALS' own vector. Edit it, then restart().
-  Eigen::Map<Eigen::VectorXd> state();
-  double                      time() const { return t_; }
+  Eigen::Map<Eigen::VectorXd> state() override;
+  double                      time() const override { return t_; }
 
   // Forget the BDF history and restart at time t from state() (after any discontinuity: a
   // teleported particle, a changed kinematic velocity, a new pick).
-  void restart(double t);
+  void restart(double t) override;
 
   // Integrates to t_end and never steps past t_stop (>= t_end; CVODE may step beyond t_end and
   // interpolates state() there; arkode_euler: `substeps` equal steps to t_end). Returns true on
   // success; on failure, the CVODE message is in last_error().
-  bool advance(double t_end, double t_stop);
-  bool advance(double t_end) { return advance(t_end, t_end); }
+  bool advance(double t_end, double t_stop) override;
+  using ClothSolver::advance;
 
-  const IntegratorStats& stats();
+  const IntegratorStats& stats() override;
 
   // Test hook: sets the preconditioner up at (t, state()) for `gamma` and applies it to r [6n].
   Eigen::VectorXd apply_preconditioner(double t, double gamma, const Eigen::VectorXd& r);
-  const std::string&     last_error() const { return last_error_; }
+  const std::string&     last_error() const override { return last_error_; }
   // Last step size and order, and the component with the largest weighted local error estimate.
-  std::string diagnose();
+  std::string diagnose() override;
 
  private:
   struct Impl;

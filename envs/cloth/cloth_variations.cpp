@@ -38,8 +38,12 @@ ClothVariation generate_variation(const ClothFoldConfig& cfg, std::uint64_t seed
 
   // Flat at y = 0.005, pickers parked away, settle: 5 frames, then until every velocity
   // component is below settle_speed (at most settle_frames more).
+  // Settled by the reference integrator whichever solver the env runs (method xpbd settles with
+  // CVODE): a seed gives both solvers the same initial cloth, so their scores compare episode by episode.
+  IntegratorConfig settle = cfg.integrator;
+  if (settle.method == Method::xpbd) settle.method = Method::cvode_bdf;
   ClothModel      model(v.dimx, v.dimy, cfg.spacing, cfg.physics);
-  ClothIntegrator integ(model, cfg.integrator);
+  ClothIntegrator integ(model, settle);
   const auto      n = model.num_particles();
   auto            y = integ.state();
   y.head(3 * n)     = model.flat_positions(cfg.physics.ground_offset);

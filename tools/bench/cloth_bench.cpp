@@ -5,7 +5,7 @@
 //                    [--resolution cpu|softgym] [--episodes E] [--steps S] [--policy random|extreme|still|expert]
 //                    [--expert gentle|dmfd]   (the scripted expert's named config, cloth_expert.h)
 //                    [--lift-speed V] [--carry-speed V] [--stale-targets 0|1]   (override its fields)
-//                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf] [--substeps K]
+//                    [--seed N] [--first E] [--precond line|ldlt|jacobi] [--method euler|bdf|xpbd] [--substeps K]
 //                    [--lsetup L] [--dgmax G] [--rtol R] [--atolx A] [--atolv A] [--maxord Q]
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
@@ -112,7 +112,8 @@ int main(int argc, char** argv) {
     if (atolx > 0) cfg.integrator.atol_x = atolx;
     if (atolv > 0) cfg.integrator.atol_v = atolv;
     if (maxord > 0) cfg.integrator.max_order = maxord;
-    if (!method.empty()) cfg.integrator.method = method == "bdf" ? Method::cvode_bdf : Method::arkode_euler;
+    if (!method.empty())
+      cfg.integrator.method = method == "bdf" ? Method::cvode_bdf : method == "xpbd" ? Method::xpbd : Method::arkode_euler;
     if (substeps > 0) cfg.integrator.substeps = substeps;
     if (lsetup > 0) cfg.integrator.lsetup_every = lsetup;
     if (friction >= 0) cfg.physics.ground_friction = cfg.physics.self_friction = friction;
@@ -204,6 +205,9 @@ int main(int argc, char** argv) {
         sum.rhs_seconds += ep1.rhs_seconds - (same ? ep0.rhs_seconds : 0);
         sum.psetup_seconds += ep1.psetup_seconds - (same ? ep0.psetup_seconds : 0);
         sum.psolve_seconds += ep1.psolve_seconds - (same ? ep0.psolve_seconds : 0);
+        sum.spring_seconds += ep1.spring_seconds - (same ? ep0.spring_seconds : 0);
+        sum.self_contact_seconds += ep1.self_contact_seconds - (same ? ep0.self_contact_seconds : 0);
+        sum.shape_contact_seconds += ep1.shape_contact_seconds - (same ? ep0.shape_contact_seconds : 0);
       }
       const double episode_cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
       step_cpu += episode_cpu;
@@ -235,6 +239,10 @@ int main(int argc, char** argv) {
                 st.steps, static_cast<double>(st.steps) / (static_cast<double>(total_steps) * cfg.action_repeat), st.newton_iters, st.krylov_iters, st.prec_setups, st.reinits, st.conv_fails, st.err_fails, st.retries, st.cvode_seconds,
                 st.rhs_seconds, st.psetup_seconds, st.psolve_seconds);
     std::printf("share of step wall time inside CVode(): %.1f%%\n", 100.0 * st.cvode_seconds / step_seconds);
+    if (cfg.integrator.method == Method::xpbd)  // where the position-based solver's time went
+      std::printf("xpbd (%d substeps x %d sweeps per frame): spring constraints %.2f s, self-contacts %.2f s, "
+                  "ground and pickers %.2f s\n", cfg.integrator.xpbd.substeps, cfg.integrator.xpbd.iterations,
+                  st.spring_seconds, st.self_contact_seconds, st.shape_contact_seconds);
     std::printf("mean final normalized performance %.4f", final_perf / episodes);
     if (policy == "expert")
       std::printf("  (expert %s: lift speed %.2f, lift inward %.2f, carry speed %.2f, stale targets %d)",

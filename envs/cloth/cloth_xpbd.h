@@ -1,0 +1,65 @@
+// A position-based cloth solver in FleX's family (Macklin et al., "Unified Particle Physics for
+// Real-Time Applications" 2014; XPBD, Macklin, Mueller, Chentanez 2016), beside the SUNDIALS
+// integrator (cloth_sundials.h), which stays the accurate reference. The design is at the top of
+// cloth_xpbd.cpp.
+#pragma once
+
+#include <Eigen/Core>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "envs/cloth/cloth_model.h"
+#include "envs/cloth/cloth_solver.h"
+
+namespace loom::envs::cloth {
+
+// FleX's cloth-scene settings (../shared/reference/clothfold_dmfd.md section 1.1). The physical
+// constants shared with the reference (particle mass, gravity, air drag, collision distances,
+// friction coefficients, self-contact distance, picker radius) come from ClothPhysics.
+struct XpbdConfig {
+  int    substeps          = 4;     // per frame (FleX numSubsteps): 2.5 ms at frame_dt 0.01 s
+  int    iterations        = 30;    // Gauss-Seidel sweeps over all constraints per substep (FleX numIterations)
+  double stretch_stiffness = 0.8;   // FleX ClothStiff: fraction of a spring constraint's correction
+  double bend_stiffness    = 1.0;   // applied per sweep, in [0, 1]
+  double shear_stiffness   = 0.9;
+  double compliance        = 0.0;   // m/N, XPBD compliance of every spring constraint; 0: FleX's rigid ones
+  double sleep_threshold   = 0.02;  // m/s, FleX sleepThreshold: a slower particle keeps its position
+};
+
+class ClothXpbd final : public ClothSolver {
+ public:
+  ClothXpbd(ClothModel& model, const XpbdConfig& cfg);
+
+  Eigen::Map<Eigen::VectorXd> state() override { return {y_.data(), y_.size()}; }
+  double                      time() const override { return t_; }
+  void                        restart(double t) override;
+  // `substeps` equal substeps to t_end (t_stop is irrelevant: a substep never straddles a frame).
+  bool advance(double t_end, double t_stop) override;
+  using ClothSolver::advance;
+
+  const IntegratorStats& stats() override { return stats_; }
+  const std::string&     last_error() const override { return last_error_; }
+  std::string            diagnose() override;
+
+ private:
+  void substep(double h);
+  void sweep_springs(double alpha_tilde);
+  void sweep_self_contacts();
+  void sweep_shape_contacts(const Eigen::Vector3d* c0, const Eigen::Vector3d* c1, int num_spheres);
+
+  ClothModel&               model_;
+  XpbdConfig                cfg_;
+  Eigen::VectorXd           y_;        // [6n] state: x then v
+  Eigen::VectorXd           x_pred_;   // [3n] positions being projected within a substep
+  std::vector<double>       w_;        // [n] inverse mass (0: held by a picker)
+  std::vector<std::int32_t> sp_i_, sp_j_;          // [springs] ClothModel's connectivity, same order
+  std::vector<double>       sp_rest_, sp_stiff_;   // [springs] m, FleX stiffness in [0, 1]
+  std::vector<double>       sp_lambda_;            // [springs] N s^2, XPBD multipliers of the substep
+  double                    t_ = 0.0;
+  IntegratorStats           stats_;
+  std::string               last_error_;
+};
+
+}  // namespace loom::envs::cloth
