@@ -24,3 +24,6 @@ target_compile_options(loom_cloth PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-un
 # fast_nvector.cpp's element-wise operations must round like SUNDIALS' serial ones: no FMA
 # contraction (-march=native would allow it).
 set_source_files_properties(fast_nvector.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
+
+# cloth_xpbd.cpp's constraint runs vectorize only if sqrt need not set errno (results unchanged).
+set_source_files_properties(cloth_xpbd.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno")

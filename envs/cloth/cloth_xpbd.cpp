@@ -26,8 +26,8 @@
 //
 // Why Gauss-Seidel and serial. Gauss-Seidel converges several times faster per sweep than FleX's
 // Jacobi with local relaxation (the GPU's choice), and a serial sweep in a fixed order gives the
-// same bits at any thread count. The sweep order groups the springs so that consecutive ones are
-// independent (the constructor says why).
+// same bits at any thread count. The sweep order groups the springs so that each run of them is
+// independent and vectorizes (build_runs says why).
 //
 // Where it differs from FleX: Gauss-Seidel, not Jacobi averaging, so FleX's stiffness numbers give
 // a stiffer cloth at the same iteration count; held particles and pickers move continuously
@@ -40,8 +40,10 @@
 #include "envs/cloth/cloth_xpbd.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
+#include <span>
 
 #include <fmt/format.h>
 
@@ -56,6 +58,11 @@ using Clock = std::chrono::steady_clock;
 
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
+// Contact candidates are gathered once per substep within (1 + kSubstepMargin) times the contact
+// distance of the predicted positions: the sweeps' corrections move a particle far less than that
+// (a quarter of the self-contact distance is 2.8 mm, 1.1 m/s over a 2.5 ms substep).
+constexpr double kSubstepMargin = 0.25;
+
 }  // namespace
 
 ClothXpbd::ClothXpbd(ClothModel& model, const XpbdConfig& cfg) : model_(model), cfg_(cfg) {
@@ -67,35 +74,82 @@ ClothXpbd::ClothXpbd(ClothModel& model, const XpbdConfig& cfg) : model_(model), 
   const std::int64_t n = model.num_particles();
   y_.setZero(6 * n);
   y_.head(3 * n) = model.flat_positions(model.physics().ground_offset);
-  x_pred_.setZero(3 * n);
-  w_.assign(static_cast<std::size_t>(n), 1.0 / model.mass());
-  // Sweep order: the springs in 12 groups (6 directions x 2 parities along the direction) so that
-  // no two springs of a group share a particle; within a group, the model's order. Consecutive
-  // projections are then independent and the CPU overlaps them (in the model's order each spring
-  // waited for the previous one's update of the shared particle: 36 ns per spring, latency-bound).
-  const int dimx  = model.dimx();
-  auto      group = [&](const Spring& s) {
-    const int ri = s.i / dimx, ci = s.i % dimx, rj = s.j / dimx, cj = s.j % dimx;
-    const int dr = ri - rj, dc = ci - cj;  // (0,1) (1,0) (1,1) (1,-1) (0,2) (2,0)
-    const int dir = dr == 0 ? (dc == 1 ? 0 : 4) : dc == 0 ? (dr == 1 ? 1 : 5) : dc == 1 ? 2 : 3;
-    const int parity = dir == 0 ? ci % 2 : dir == 4 ? (ci / 2) % 2 : dir == 5 ? (ri / 2) % 2 : ri % 2;
-    return 2 * dir + parity;
+  px_.assign(static_cast<std::size_t>(n), 0.0);
+  py_ = pz_ = px_;
+  w_.assign(static_cast<std::size_t>(n), 1.0);
+  build_runs();
+}
+
+// The sweep order: the springs of each of the 6 directions (stretch left and up, both shear
+// diagonals, bend two along the row and the column) split into 2 parities along the direction, so
+// that within a group no two springs share a particle; a group is a run per grid row. In the
+// model's order (grouped by particle) each spring waited for the previous one's update of their
+// shared particle (36 ns per spring, latency-bound); independent lanes overlap and vectorize.
+// Every run is checked against the model's spring list, so the two cannot disagree.
+void ClothXpbd::build_runs() {
+  const int    dx = model_.dimx(), dy = model_.dimy();
+  const double h  = model_.spacing();
+  struct Direction {
+    int    dr, dc;  // j = (r - dr, c - dc)
+    double stiffness;
   };
-  std::vector<std::size_t> order(model.springs().size());
-  for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
-  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
-    return group(model.springs()[a]) < group(model.springs()[b]);
-  });
-  for (std::size_t k : order) {
-    const Spring& s = model.springs()[k];
-    sp_i_.push_back(s.i);
-    sp_j_.push_back(s.j);
-    sp_rest_.push_back(s.rest);
-    sp_stiff_.push_back(s.kind == SpringKind::stretch ? cfg.stretch_stiffness
-                        : s.kind == SpringKind::shear ? cfg.shear_stiffness
-                                                      : cfg.bend_stiffness);
-  }
-  sp_lambda_.assign(sp_i_.size(), 0.0);
+  const std::array<Direction, 6> dirs{{{0, 1, cfg_.stretch_stiffness},
+                                       {1, 0, cfg_.stretch_stiffness},
+                                       {1, 1, cfg_.shear_stiffness},
+                                       {1, -1, cfg_.shear_stiffness},
+                                       {0, 2, cfg_.bend_stiffness},
+                                       {2, 0, cfg_.bend_stiffness}}};
+  runs_.clear();
+  std::int32_t num = 0;
+  auto add = [&](const Direction& d, int r, int c0, int c1, int stride) {  // row r, columns c0, c0 + stride, ... < c1
+    if (c0 >= c1) return;
+    ClothXpbdRun run;
+    run.first     = r * dx + c0;
+    run.count     = (c1 - 1 - c0) / stride + 1;
+    run.stride    = stride;
+    run.offset    = d.dr * dx + d.dc;
+    run.lambda0   = num;
+    run.rest      = h * std::sqrt(static_cast<double>(d.dr * d.dr + d.dc * d.dc));  // as ClothModel
+    run.stiffness = d.stiffness;
+    runs_.push_back(run);
+    num += run.count;
+  };
+  for (int q = 0; q < 2; ++q)  // stretch along the row: columns of parity q
+    for (int r = 0; r < dy; ++r) add(dirs[0], r, q == 1 ? 1 : 2, dx, 2);
+  for (int q = 0; q < 2; ++q)  // stretch along the column: rows of parity q
+    for (int r = 1; r < dy; ++r)
+      if (r % 2 == q) add(dirs[1], r, 0, dx, 1);
+  for (int q = 0; q < 2; ++q)  // shear to (r-1, c-1)
+    for (int r = 1; r < dy; ++r)
+      if (r % 2 == q) add(dirs[2], r, 1, dx, 1);
+  for (int q = 0; q < 2; ++q)  // shear to (r-1, c+1)
+    for (int r = 1; r < dy; ++r)
+      if (r % 2 == q) add(dirs[3], r, 0, dx - 1, 1);
+  for (int q = 0; q < 2; ++q)  // bend along the row: columns with (c / 2) % 2 == q, as two stride-4 runs
+    for (int r = 0; r < dy; ++r) {
+      add(dirs[4], r, q == 0 ? 4 : 2, dx, 4);
+      add(dirs[4], r, q == 0 ? 5 : 3, dx, 4);
+    }
+  for (int q = 0; q < 2; ++q)  // bend along the column: rows with (r / 2) % 2 == q
+    for (int r = 2; r < dy; ++r)
+      if ((r / 2) % 2 == q) add(dirs[5], r, 0, dx, 1);
+  lambda_.assign(static_cast<std::size_t>(num), 0.0);
+
+  // the runs are exactly the model's springs, with the same rest lengths
+  const auto&                        springs = model_.springs();
+  std::vector<std::pair<std::int64_t, double>> keys;  // (i n + j, rest)
+  const std::int64_t                 n = model_.num_particles();
+  for (const Spring& s : springs) keys.push_back({s.i * n + s.j, s.rest});
+  std::sort(keys.begin(), keys.end());
+  LOOM_CHECK(static_cast<std::size_t>(num) == springs.size(), "xpbd: {} springs in runs, the model has {}", num,
+             springs.size());
+  for (const ClothXpbdRun& run : runs_)
+    for (std::int32_t k = 0; k < run.count; ++k) {
+      const std::int64_t i  = run.first + k * run.stride, j = i - run.offset;
+      const auto         it = std::lower_bound(keys.begin(), keys.end(), std::pair<std::int64_t, double>{i * n + j, -1.0});
+      LOOM_CHECK(it != keys.end() && it->first == i * n + j && it->second == run.rest,
+                 "xpbd: spring ({}, {}) of a run is not the model's", i, j);
+    }
 }
 
 void ClothXpbd::restart(double t) {
@@ -106,11 +160,11 @@ void ClothXpbd::restart(double t) {
 
 bool ClothXpbd::advance(double t_end, double t_stop) {
   (void)t_stop;
-  const auto t0 = Clock::now();
-  const double h = (t_end - t_) / cfg_.substeps;
+  const auto   t0 = Clock::now();
+  const double h  = (t_end - t_) / cfg_.substeps;
   LOOM_CHECK(h > 0.0, "xpbd advance to {} s from {} s", t_end, t_);
   const std::int64_t n = model_.num_particles();
-  std::fill(w_.begin(), w_.end(), 1.0 / model_.mass());
+  std::fill(w_.begin(), w_.end(), 1.0);
   for (std::int32_t p : model_.kinematic()) w_[static_cast<std::size_t>(p)] = 0.0;
   for (int s = 0; s < cfg_.substeps; ++s) substep(h);
   t_ = t_end;
@@ -125,36 +179,53 @@ bool ClothXpbd::advance(double t_end, double t_stop) {
 }
 
 void ClothXpbd::substep(double h) {
-  const std::int64_t  n  = model_.num_particles();
-  const ClothPhysics& ph = model_.physics();
-  double*             x  = y_.data();
-  double*             v  = y_.data() + 3 * n;
-  double*             p  = x_pred_.data();
+  const std::int64_t  n    = model_.num_particles();
+  const ClothPhysics& ph   = model_.physics();
+  double*             x    = y_.data();
+  double*             v    = y_.data() + 3 * n;
   const double        damp = std::max(0.0, 1.0 - ph.air_drag * h);
   for (std::int64_t i = 0; i < n; ++i) {
-    if (w_[static_cast<std::size_t>(i)] > 0.0) {
+    const auto u = static_cast<std::size_t>(i);
+    if (w_[u] > 0.0) {
       for (int k = 0; k < 3; ++k) v[3 * i + k] *= damp;
       v[3 * i + 1] -= ph.gravity * h;
     }
-    for (int k = 0; k < 3; ++k) p[3 * i + k] = x[3 * i + k] + h * v[3 * i + k];
+    px_[u] = x[3 * i] + h * v[3 * i];
+    py_[u] = x[3 * i + 1] + h * v[3 * i + 1];
+    pz_[u] = x[3 * i + 2] + h * v[3 * i + 2];
   }
-  // picker spheres at the substep's start and end (they move linearly through the frame)
+  // picker spheres at the substep's start and end (they move linearly through the frame), and the
+  // contact candidates near the predicted positions
   std::array<Vec3, 2> c0, c1;
   int                 num_spheres = 0;
+  const double        reach = ph.picker_radius + ph.picker_contact, near_sphere = (1.0 + kSubstepMargin) * reach;
   for (const Sphere& sp : model_.spheres()) {
     if (!sp.active) continue;
-    c0[static_cast<std::size_t>(num_spheres)] = sp.c0 + sp.vel * (t_ - model_.frame_t0);
-    c1[static_cast<std::size_t>(num_spheres)] = sp.c0 + sp.vel * (t_ + h - model_.frame_t0);
-    ++num_spheres;
+    const auto s = static_cast<std::size_t>(num_spheres++);
+    c0[s]        = sp.c0 + sp.vel * (t_ - model_.frame_t0);
+    c1[s]        = sp.c0 + sp.vel * (t_ + h - model_.frame_t0);
+    near_sphere_[s].clear();
+    for (std::int64_t i = 0; i < n; ++i) {
+      const auto u = static_cast<std::size_t>(i);
+      if (w_[u] > 0.0 && (Vec3(px_[u], py_[u], pz_[u]) - c1[s]).squaredNorm() < near_sphere * near_sphere)
+        near_sphere_[s].push_back(static_cast<std::int32_t>(i));
+    }
   }
-  std::fill(sp_lambda_.begin(), sp_lambda_.end(), 0.0);
-  const double alpha_tilde = cfg_.compliance / (h * h);
+  const double near_self = (1.0 + kSubstepMargin) * model_.self_distance();
+  near_pairs_.clear();
+  for (const auto& pair : model_.self_pairs()) {
+    const auto a = static_cast<std::size_t>(pair[0]), b = static_cast<std::size_t>(pair[1]);
+    const Vec3 d(px_[a] - px_[b], py_[a] - py_[b], pz_[a] - pz_[b]);
+    if (d.squaredNorm() < near_self * near_self && w_[a] + w_[b] > 0.0) near_pairs_.push_back(pair);
+  }
+  std::fill(lambda_.begin(), lambda_.end(), 0.0);
+  const double alpha_tilde = cfg_.compliance / (model_.mass() * h * h);  // in units of the particle mass
   for (int it = 0; it < cfg_.iterations; ++it) {
-    auto t0 = Clock::now();
+    const auto t0 = Clock::now();
     sweep_springs(alpha_tilde);
-    auto t1 = Clock::now();
+    const auto t1 = Clock::now();
     sweep_self_contacts();
-    auto t2 = Clock::now();
+    const auto t2 = Clock::now();
     sweep_shape_contacts(c0.data(), c1.data(), num_spheres);
     stats_.spring_seconds += std::chrono::duration<double>(t1 - t0).count();
     stats_.self_contact_seconds += std::chrono::duration<double>(t2 - t1).count();
@@ -162,74 +233,99 @@ void ClothXpbd::substep(double h) {
   }
   const double sleep2 = cfg_.sleep_threshold * cfg_.sleep_threshold;
   for (std::int64_t i = 0; i < n; ++i) {
-    if (w_[static_cast<std::size_t>(i)] == 0.0) {  // held: at the prescribed velocity
-      for (int k = 0; k < 3; ++k) x[3 * i + k] = p[3 * i + k];
+    const auto u  = static_cast<std::size_t>(i);
+    const Vec3 pi(px_[u], py_[u], pz_[u]);
+    if (w_[u] == 0.0) {  // held: at the prescribed velocity
+      for (int k = 0; k < 3; ++k) x[3 * i + k] = pi[k];
       continue;
     }
     Vec3 vi;
-    for (int k = 0; k < 3; ++k) vi[k] = (p[3 * i + k] - x[3 * i + k]) / h;
+    for (int k = 0; k < 3; ++k) vi[k] = (pi[k] - x[3 * i + k]) / h;
     if (vi.squaredNorm() < sleep2) {
       for (int k = 0; k < 3; ++k) v[3 * i + k] = 0.0;
       continue;
     }
     for (int k = 0; k < 3; ++k) {
       v[3 * i + k] = vi[k];
-      x[3 * i + k] = p[3 * i + k];
+      x[3 * i + k] = pi[k];
     }
   }
   t_ += h;
 }
 
-void ClothXpbd::sweep_springs(double alpha_tilde) {
-  double* __restrict__       p      = x_pred_.data();
-  const double* __restrict__ w      = w_.data();
-  const std::size_t          ns     = sp_i_.size();
-  const std::int32_t*        si     = sp_i_.data();
-  const std::int32_t*        sj     = sp_j_.data();
-  const double*              rest   = sp_rest_.data();
-  const double*              stiff  = sp_stiff_.data();
-  double*                    lambda = sp_lambda_.data();
-  for (std::size_t k = 0; k < ns; ++k) {
-    const std::int64_t i = si[k], j = sj[k];
-    const double       wsum = w[i] + w[j];
-    if (wsum == 0.0) continue;
-    const double dx = p[3 * i] - p[3 * j], dy = p[3 * i + 1] - p[3 * j + 1], dz = p[3 * i + 2] - p[3 * j + 2];
-    const double l2 = dx * dx + dy * dy + dz * dz;
-    if (l2 < 1e-24) continue;
-    const double l  = std::sqrt(l2);
-    const double dl = (-(l - rest[k]) - alpha_tilde * lambda[k]) / (wsum + alpha_tilde);
-    lambda[k] += dl;
-    const double s  = stiff[k] * dl / l;
-    const double si_ = s * w[i], sj_ = s * w[j];
-    p[3 * i] += si_ * dx, p[3 * i + 1] += si_ * dy, p[3 * i + 2] += si_ * dz;
-    p[3 * j] -= sj_ * dx, p[3 * j + 1] -= sj_ * dy, p[3 * j + 2] -= sj_ * dz;
+namespace {
+
+// One run of independent distance constraints (XPBD with FleX's stiffness factor), branch-free so
+// it vectorizes. Inverse masses are 1 (free) or 0 (held) in units of the particle mass, so
+// 1 / (w_i + w_j + alpha~) is one of three constants (1 for two held particles, which move by 0);
+// with zero compliance the multipliers are not needed (Compliant = false).
+template <int Stride, bool Compliant>
+void project_run(std::int32_t first, std::int32_t count, std::int32_t offset, double rest, double stiffness,
+                 double alpha_tilde, double* __restrict__ px, double* __restrict__ py, double* __restrict__ pz,
+                 const double* __restrict__ w, double* __restrict__ lambda) {
+  const double inv_one = 1.0 / (1.0 + alpha_tilde), inv_two = 1.0 / (2.0 + alpha_tilde);
+#pragma GCC ivdep
+  for (std::int32_t k = 0; k < count; ++k) {
+    const std::int32_t i = first + Stride * k, j = i - offset;
+    const double       dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
+    const double       l2    = std::max(dx * dx + dy * dy + dz * dz, 1e-24);
+    const double       inv_l = 1.0 / std::sqrt(l2), l = l2 * inv_l;
+    const double       wi = w[i], wj = w[j], wsum = wi + wj;
+    const double       inv_denom = wsum == 2.0 ? inv_two : wsum == 1.0 ? inv_one : 1.0;
+    double             dl;
+    if constexpr (Compliant) {
+      dl = (rest - l - alpha_tilde * lambda[k]) * inv_denom;
+      lambda[k] += dl;
+    } else {
+      dl = (rest - l) * inv_denom;
+    }
+    const double s = stiffness * dl * inv_l, si = s * wi, sj = s * wj;
+    px[i] += si * dx, py[i] += si * dy, pz[i] += si * dz;
+    px[j] -= sj * dx, py[j] -= sj * dy, pz[j] -= sj * dz;
   }
+}
+
+template <bool Compliant>
+void project_runs(std::span<const ClothXpbdRun> runs, double alpha_tilde, double* px, double* py, double* pz,
+                  const double* w, double* lambda) {
+  for (const ClothXpbdRun& r : runs) {
+    double* lam = lambda + r.lambda0;
+    switch (r.stride) {
+      case 1: project_run<1, Compliant>(r.first, r.count, r.offset, r.rest, r.stiffness, alpha_tilde, px, py, pz, w, lam); break;
+      case 2: project_run<2, Compliant>(r.first, r.count, r.offset, r.rest, r.stiffness, alpha_tilde, px, py, pz, w, lam); break;
+      default: project_run<4, Compliant>(r.first, r.count, r.offset, r.rest, r.stiffness, alpha_tilde, px, py, pz, w, lam);
+    }
+  }
+}
+
+}  // namespace
+
+void ClothXpbd::sweep_springs(double alpha_tilde) {
+  if (alpha_tilde > 0.0) project_runs<true>(runs_, alpha_tilde, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
+  else project_runs<false>(runs_, 0.0, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
 }
 
 void ClothXpbd::sweep_self_contacts() {
   const double  ds = model_.self_distance(), mu = model_.physics().self_friction;
   const double* x  = y_.data();
-  double*       p  = x_pred_.data();
-  for (const auto& [a, b] : model_.self_pairs()) {
-    const double wa = w_[static_cast<std::size_t>(a)], wb = w_[static_cast<std::size_t>(b)], wsum = wa + wb;
-    if (wsum == 0.0) continue;
-    const Vec3   d  = Vec3(p[3 * a], p[3 * a + 1], p[3 * a + 2]) - Vec3(p[3 * b], p[3 * b + 1], p[3 * b + 2]);
+  for (const auto& [a, b] : near_pairs_) {
+    const auto   ua = static_cast<std::size_t>(a), ub = static_cast<std::size_t>(b);
+    const double wa = w_[ua], wb = w_[ub], wsum = wa + wb;
+    const Vec3   pa(px_[ua], py_[ua], pz_[ua]), pb(px_[ub], py_[ub], pz_[ub]);
+    const Vec3   d  = pa - pb;
     const double r2 = d.squaredNorm();
     if (r2 >= ds * ds || r2 < 1e-24) continue;
     const double r   = std::sqrt(r2);
     const Vec3   nr  = d / r;
     const double pen = ds - r;
-    // relative tangential displacement over the substep, after the normal correction
-    const Vec3 rel = (Vec3(p[3 * a], p[3 * a + 1], p[3 * a + 2]) - Vec3(x[3 * a], x[3 * a + 1], x[3 * a + 2])) -
-                     (Vec3(p[3 * b], p[3 * b + 1], p[3 * b + 2]) - Vec3(x[3 * b], x[3 * b + 1], x[3 * b + 2]));
-    const Vec3   tan = rel - rel.dot(nr) * nr;
-    const double tl  = tan.norm();
+    // relative tangential displacement over the substep
+    const Vec3   rel  = (pa - Vec3(x[3 * a], x[3 * a + 1], x[3 * a + 2])) - (pb - Vec3(x[3 * b], x[3 * b + 1], x[3 * b + 2]));
+    const Vec3   tan  = rel - rel.dot(nr) * nr;
+    const double tl   = tan.norm();
     Vec3         corr = (pen / wsum) * nr;
     if (tl > 1e-12) corr -= std::min(mu * pen / tl, 1.0) / wsum * tan;
-    for (int k = 0; k < 3; ++k) {
-      p[3 * a + k] += wa * corr[k];
-      p[3 * b + k] -= wb * corr[k];
-    }
+    px_[ua] += wa * corr.x(), py_[ua] += wa * corr.y(), pz_[ua] += wa * corr.z();
+    px_[ub] -= wb * corr.x(), py_[ub] -= wb * corr.y(), pz_[ub] -= wb * corr.z();
   }
 }
 
@@ -237,14 +333,13 @@ void ClothXpbd::sweep_shape_contacts(const Vec3* c0, const Vec3* c1, int num_sph
   const ClothPhysics& ph = model_.physics();
   const std::int64_t  n  = model_.num_particles();
   const double*       x  = y_.data();
-  double*             p  = x_pred_.data();
   const double        ground = ph.ground_offset, mu = ph.ground_friction;
-  const double        reach = ph.picker_radius + ph.picker_contact;
+  const double        reach  = ph.picker_radius + ph.picker_contact;
   for (int s = 0; s < num_spheres; ++s) {
     const Vec3 motion = c1[s] - c0[s];
-    for (std::int64_t i = 0; i < n; ++i) {
-      if (w_[static_cast<std::size_t>(i)] == 0.0) continue;
-      const Vec3   d  = Vec3(p[3 * i], p[3 * i + 1], p[3 * i + 2]) - c1[s];
+    for (const std::int32_t i : near_sphere_[static_cast<std::size_t>(s)]) {
+      const auto   u  = static_cast<std::size_t>(i);
+      const Vec3   d  = Vec3(px_[u], py_[u], pz_[u]) - c1[s];
       const double r2 = d.squaredNorm();
       if (r2 >= reach * reach || r2 < 1e-24) continue;
       const double r   = std::sqrt(r2);
@@ -255,19 +350,21 @@ void ClothXpbd::sweep_shape_contacts(const Vec3* c0, const Vec3* c1, int num_sph
       const Vec3   tan = rel - rel.dot(nr) * nr;
       const double tl  = tan.norm();
       if (tl > 1e-12) q -= std::min(mu * pen / tl, 1.0) * tan;
-      for (int k = 0; k < 3; ++k) p[3 * i + k] = q[k];
+      px_[u] = q.x(), py_[u] = q.y(), pz_[u] = q.z();
     }
   }
+  // the ground, branch-free so it vectorizes (pen = 0 above the ground and for held particles)
+  double* __restrict__       px = px_.data();
+  double* __restrict__       py = py_.data();
+  double* __restrict__       pz = pz_.data();
+  const double* __restrict__ w  = w_.data();
   for (std::int64_t i = 0; i < n; ++i) {
-    if (p[3 * i + 1] >= ground || w_[static_cast<std::size_t>(i)] == 0.0) continue;
-    const double pen = ground - p[3 * i + 1];
-    p[3 * i + 1]     = ground;
-    const double tx = p[3 * i] - x[3 * i], tz = p[3 * i + 2] - x[3 * i + 2];
-    const double tl = std::sqrt(tx * tx + tz * tz);
-    if (tl <= 1e-12) continue;
-    const double f = std::min(mu * pen / tl, 1.0);
-    p[3 * i] -= f * tx;
-    p[3 * i + 2] -= f * tz;
+    const double pen = std::max(0.0, ground - py[i]) * static_cast<double>(w[i] > 0.0);
+    py[i] += pen;
+    const double tx = px[i] - x[3 * i], tz = pz[i] - x[3 * i + 2];
+    const double f  = std::min(mu * pen / std::max(std::sqrt(tx * tx + tz * tz), 1e-12), 1.0);
+    px[i] -= f * tx;
+    pz[i] -= f * tz;
   }
 }
 

@@ -6,6 +6,7 @@
 
 #include <Eigen/Core>
 
+#include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -28,6 +29,14 @@ struct XpbdConfig {
   double sleep_threshold   = 0.02;  // m/s, FleX sleepThreshold: a slower particle keeps its position
 };
 
+// Springs (i, i - offset) for i = first + k * stride, k < count, all of one kind: no two share a
+// particle, so a run is projected as independent lanes (vectorized), in the same order every time.
+struct ClothXpbdRun {
+  std::int32_t first = 0, count = 0, stride = 1, offset = 1;
+  std::int32_t lambda0 = 0;                   // index of its first multiplier
+  double       rest = 0.0, stiffness = 1.0;  // m, FleX stiffness in [0, 1]
+};
+
 class ClothXpbd final : public ClothSolver {
  public:
   ClothXpbd(ClothModel& model, const XpbdConfig& cfg);
@@ -44,6 +53,7 @@ class ClothXpbd final : public ClothSolver {
   std::string            diagnose() override;
 
  private:
+  void build_runs();
   void substep(double h);
   void sweep_springs(double alpha_tilde);
   void sweep_self_contacts();
@@ -51,12 +61,14 @@ class ClothXpbd final : public ClothSolver {
 
   ClothModel&               model_;
   XpbdConfig                cfg_;
-  Eigen::VectorXd           y_;        // [6n] state: x then v
-  Eigen::VectorXd           x_pred_;   // [3n] positions being projected within a substep
-  std::vector<double>       w_;        // [n] inverse mass (0: held by a picker)
-  std::vector<std::int32_t> sp_i_, sp_j_;          // [springs] ClothModel's connectivity, same order
-  std::vector<double>       sp_rest_, sp_stiff_;   // [springs] m, FleX stiffness in [0, 1]
-  std::vector<double>       sp_lambda_;            // [springs] N s^2, XPBD multipliers of the substep
+  Eigen::VectorXd           y_;             // [6n] state: x then v
+  std::vector<double>       px_, py_, pz_;  // [n] positions being projected within a substep (SoA: the runs vectorize)
+  std::vector<double>       w_;             // [n] inverse mass in units of the particle mass: 1, or 0 if held
+  std::vector<ClothXpbdRun>    runs_;          // every ClothModel spring once, in sweep order
+  std::vector<double>       lambda_;        // [springs] XPBD multipliers of the substep (times 1 / particle mass)
+  // contact candidates of the substep, from its predicted positions (the sweeps test only these)
+  std::vector<std::array<std::int32_t, 2>> near_pairs_;   // self-contact pairs within (1 + margin) self_distance
+  std::array<std::vector<std::int32_t>, 2> near_sphere_;  // free particles within (1 + margin) of each picker's reach
   double                    t_ = 0.0;
   IntegratorStats           stats_;
   std::string               last_error_;
