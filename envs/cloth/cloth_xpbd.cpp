@@ -29,6 +29,13 @@
 // same bits at any thread count. The sweep order groups the springs so that each run of them is
 // independent and vectorizes (build_runs says why).
 //
+// Why float inside a substep. The positions being projected (and the inverse masses and
+// multipliers) are float, 16 lanes per AVX-512 vector and half the cache traffic: the spring sweeps
+// took half the time of double's on a 114 x 100 cloth (docs/journal/clothfold_simulator.md). The
+// state stays double; float rounds a position to ~3e-8 m, well inside the 1e-4 m the CVODE reference
+// is accurate to. Contacts and friction are computed in double from the float positions; held
+// particles move in double, exactly by the picker's displacement.
+//
 // Where it differs from FleX: Gauss-Seidel, not Jacobi averaging, so FleX's stiffness numbers give
 // a stiffer cloth at the same iteration count; held particles and pickers move continuously
 // through a frame (as in loom's CVODE env) rather than at the frame's start; no maxAcceleration
@@ -74,9 +81,9 @@ ClothXpbd::ClothXpbd(ClothModel& model, const XpbdConfig& cfg) : model_(model), 
   const std::int64_t n = model.num_particles();
   y_.setZero(6 * n);
   y_.head(3 * n) = model.flat_positions(model.physics().ground_offset);
-  px_.assign(static_cast<std::size_t>(n), 0.0);
+  px_.assign(static_cast<std::size_t>(n), 0.0f);
   py_ = pz_ = px_;
-  w_.assign(static_cast<std::size_t>(n), 1.0);
+  w_.assign(static_cast<std::size_t>(n), 1.0f);
   build_runs();
 }
 
@@ -109,8 +116,8 @@ void ClothXpbd::build_runs() {
     run.stride    = stride;
     run.offset    = d.dr * dx + d.dc;
     run.lambda0   = num;
-    run.rest      = h * std::sqrt(static_cast<double>(d.dr * d.dr + d.dc * d.dc));  // as ClothModel
-    run.stiffness = d.stiffness;
+    run.rest      = static_cast<float>(h * std::sqrt(static_cast<double>(d.dr * d.dr + d.dc * d.dc)));  // as ClothModel
+    run.stiffness = static_cast<float>(d.stiffness);
     runs_.push_back(run);
     num += run.count;
   };
@@ -133,7 +140,7 @@ void ClothXpbd::build_runs() {
   for (int q = 0; q < 2; ++q)  // bend along the column: rows with (r / 2) % 2 == q
     for (int r = 2; r < dy; ++r)
       if ((r / 2) % 2 == q) add(dirs[5], r, 0, dx, 1);
-  lambda_.assign(static_cast<std::size_t>(num), 0.0);
+  lambda_.assign(static_cast<std::size_t>(num), 0.0f);
 
   // the runs are exactly the model's springs, with the same rest lengths
   const auto&                        springs = model_.springs();
@@ -147,7 +154,7 @@ void ClothXpbd::build_runs() {
     for (std::int32_t k = 0; k < run.count; ++k) {
       const std::int64_t i  = run.first + k * run.stride, j = i - run.offset;
       const auto         it = std::lower_bound(keys.begin(), keys.end(), std::pair<std::int64_t, double>{i * n + j, -1.0});
-      LOOM_CHECK(it != keys.end() && it->first == i * n + j && it->second == run.rest,
+      LOOM_CHECK(it != keys.end() && it->first == i * n + j && static_cast<float>(it->second) == run.rest,
                  "xpbd: spring ({}, {}) of a run is not the model's", i, j);
     }
 }
@@ -164,8 +171,8 @@ bool ClothXpbd::advance(double t_end, double t_stop) {
   const double h  = (t_end - t_) / cfg_.substeps;
   LOOM_CHECK(h > 0.0, "xpbd advance to {} s from {} s", t_end, t_);
   const std::int64_t n = model_.num_particles();
-  std::fill(w_.begin(), w_.end(), 1.0);
-  for (std::int32_t p : model_.kinematic()) w_[static_cast<std::size_t>(p)] = 0.0;
+  std::fill(w_.begin(), w_.end(), 1.0f);
+  for (std::int32_t p : model_.kinematic()) w_[static_cast<std::size_t>(p)] = 0.0f;
   for (int s = 0; s < cfg_.substeps; ++s) substep(h);
   t_ = t_end;
   stats_.steps += cfg_.substeps;
@@ -186,13 +193,13 @@ void ClothXpbd::substep(double h) {
   const double        damp = std::max(0.0, 1.0 - ph.air_drag * h);
   for (std::int64_t i = 0; i < n; ++i) {
     const auto u = static_cast<std::size_t>(i);
-    if (w_[u] > 0.0) {
+    if (w_[u] > 0.0f) {
       for (int k = 0; k < 3; ++k) v[3 * i + k] *= damp;
       v[3 * i + 1] -= ph.gravity * h;
     }
-    px_[u] = x[3 * i] + h * v[3 * i];
-    py_[u] = x[3 * i + 1] + h * v[3 * i + 1];
-    pz_[u] = x[3 * i + 2] + h * v[3 * i + 2];
+    px_[u] = static_cast<float>(x[3 * i] + h * v[3 * i]);
+    py_[u] = static_cast<float>(x[3 * i + 1] + h * v[3 * i + 1]);
+    pz_[u] = static_cast<float>(x[3 * i + 2] + h * v[3 * i + 2]);
   }
   // picker spheres at the substep's start and end (they move linearly through the frame), and the
   // contact candidates near the predicted positions
@@ -207,7 +214,7 @@ void ClothXpbd::substep(double h) {
     near_sphere_[s].clear();
     for (std::int64_t i = 0; i < n; ++i) {
       const auto u = static_cast<std::size_t>(i);
-      if (w_[u] > 0.0 && (Vec3(px_[u], py_[u], pz_[u]) - c1[s]).squaredNorm() < near_sphere * near_sphere)
+      if (w_[u] > 0.0f && (Vec3(px_[u], py_[u], pz_[u]) - c1[s]).squaredNorm() < near_sphere * near_sphere)
         near_sphere_[s].push_back(static_cast<std::int32_t>(i));
     }
   }
@@ -216,9 +223,9 @@ void ClothXpbd::substep(double h) {
   for (const auto& pair : model_.self_pairs()) {
     const auto a = static_cast<std::size_t>(pair[0]), b = static_cast<std::size_t>(pair[1]);
     const Vec3 d(px_[a] - px_[b], py_[a] - py_[b], pz_[a] - pz_[b]);
-    if (d.squaredNorm() < near_self * near_self && w_[a] + w_[b] > 0.0) near_pairs_.push_back(pair);
+    if (d.squaredNorm() < near_self * near_self && w_[a] + w_[b] > 0.0f) near_pairs_.push_back(pair);
   }
-  std::fill(lambda_.begin(), lambda_.end(), 0.0);
+  std::fill(lambda_.begin(), lambda_.end(), 0.0f);
   const double alpha_tilde = cfg_.compliance / (model_.mass() * h * h);  // in units of the particle mass
   for (int it = 0; it < cfg_.iterations; ++it) {
     const auto t0 = Clock::now();
@@ -235,8 +242,8 @@ void ClothXpbd::substep(double h) {
   for (std::int64_t i = 0; i < n; ++i) {
     const auto u  = static_cast<std::size_t>(i);
     const Vec3 pi(px_[u], py_[u], pz_[u]);
-    if (w_[u] == 0.0) {  // held: at the prescribed velocity
-      for (int k = 0; k < 3; ++k) x[3 * i + k] = pi[k];
+    if (w_[u] == 0.0f) {  // held: exactly at the prescribed velocity, in double (p is rounded to float)
+      for (int k = 0; k < 3; ++k) x[3 * i + k] += h * v[3 * i + k];
       continue;
     }
     Vec3 vi;
@@ -260,36 +267,36 @@ namespace {
 // 1 / (w_i + w_j + alpha~) is one of three constants (1 for two held particles, which move by 0);
 // with zero compliance the multipliers are not needed (Compliant = false).
 template <int Stride, bool Compliant>
-void project_run(std::int32_t first, std::int32_t count, std::int32_t offset, double rest, double stiffness,
-                 double alpha_tilde, double* __restrict__ px, double* __restrict__ py, double* __restrict__ pz,
-                 const double* __restrict__ w, double* __restrict__ lambda) {
-  const double inv_one = 1.0 / (1.0 + alpha_tilde), inv_two = 1.0 / (2.0 + alpha_tilde);
+void project_run(std::int32_t first, std::int32_t count, std::int32_t offset, float rest, float stiffness,
+                 float alpha_tilde, float* __restrict__ px, float* __restrict__ py, float* __restrict__ pz,
+                 const float* __restrict__ w, float* __restrict__ lambda) {
+  const float inv_one = 1.0f / (1.0f + alpha_tilde), inv_two = 1.0f / (2.0f + alpha_tilde);
 #pragma GCC ivdep
   for (std::int32_t k = 0; k < count; ++k) {
     const std::int32_t i = first + Stride * k, j = i - offset;
-    const double       dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
-    const double       l2    = std::max(dx * dx + dy * dy + dz * dz, 1e-24);
-    const double       inv_l = 1.0 / std::sqrt(l2), l = l2 * inv_l;
-    const double       wi = w[i], wj = w[j], wsum = wi + wj;
-    const double       inv_denom = wsum == 2.0 ? inv_two : wsum == 1.0 ? inv_one : 1.0;
-    double             dl;
+    const float       dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
+    const float       l2    = std::max(dx * dx + dy * dy + dz * dz, 1e-24f);
+    const float       inv_l = 1.0f / std::sqrt(l2), l = l2 * inv_l;
+    const float       wi = w[i], wj = w[j], wsum = wi + wj;
+    const float       inv_denom = wsum == 2.0f ? inv_two : wsum == 1.0f ? inv_one : 1.0f;
+    float             dl;
     if constexpr (Compliant) {
       dl = (rest - l - alpha_tilde * lambda[k]) * inv_denom;
       lambda[k] += dl;
     } else {
       dl = (rest - l) * inv_denom;
     }
-    const double s = stiffness * dl * inv_l, si = s * wi, sj = s * wj;
+    const float s = stiffness * dl * inv_l, si = s * wi, sj = s * wj;
     px[i] += si * dx, py[i] += si * dy, pz[i] += si * dz;
     px[j] -= sj * dx, py[j] -= sj * dy, pz[j] -= sj * dz;
   }
 }
 
 template <bool Compliant>
-void project_runs(std::span<const ClothXpbdRun> runs, double alpha_tilde, double* px, double* py, double* pz,
-                  const double* w, double* lambda) {
+void project_runs(std::span<const ClothXpbdRun> runs, float alpha_tilde, float* px, float* py, float* pz,
+                  const float* w, float* lambda) {
   for (const ClothXpbdRun& r : runs) {
-    double* lam = lambda + r.lambda0;
+    float* lam = lambda + r.lambda0;
     switch (r.stride) {
       case 1: project_run<1, Compliant>(r.first, r.count, r.offset, r.rest, r.stiffness, alpha_tilde, px, py, pz, w, lam); break;
       case 2: project_run<2, Compliant>(r.first, r.count, r.offset, r.rest, r.stiffness, alpha_tilde, px, py, pz, w, lam); break;
@@ -300,9 +307,10 @@ void project_runs(std::span<const ClothXpbdRun> runs, double alpha_tilde, double
 
 }  // namespace
 
-void ClothXpbd::sweep_springs(double alpha_tilde) {
-  if (alpha_tilde > 0.0) project_runs<true>(runs_, alpha_tilde, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
-  else project_runs<false>(runs_, 0.0, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
+void ClothXpbd::sweep_springs(double alpha_tilde_d) {
+  const float alpha_tilde = static_cast<float>(alpha_tilde_d);
+  if (alpha_tilde > 0.0f) project_runs<true>(runs_, alpha_tilde, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
+  else project_runs<false>(runs_, 0.0f, px_.data(), py_.data(), pz_.data(), w_.data(), lambda_.data());
 }
 
 void ClothXpbd::sweep_self_contacts() {
@@ -310,7 +318,7 @@ void ClothXpbd::sweep_self_contacts() {
   const double* x  = y_.data();
   for (const auto& [a, b] : near_pairs_) {
     const auto   ua = static_cast<std::size_t>(a), ub = static_cast<std::size_t>(b);
-    const double wa = w_[ua], wb = w_[ub], wsum = wa + wb;
+    const double wa = w_[ua], wb = w_[ub], wsum = wa + wb;  // float -> double: the contact math in double
     const Vec3   pa(px_[ua], py_[ua], pz_[ua]), pb(px_[ub], py_[ub], pz_[ub]);
     const Vec3   d  = pa - pb;
     const double r2 = d.squaredNorm();
@@ -324,8 +332,10 @@ void ClothXpbd::sweep_self_contacts() {
     const double tl   = tan.norm();
     Vec3         corr = (pen / wsum) * nr;
     if (tl > 1e-12) corr -= std::min(mu * pen / tl, 1.0) / wsum * tan;
-    px_[ua] += wa * corr.x(), py_[ua] += wa * corr.y(), pz_[ua] += wa * corr.z();
-    px_[ub] -= wb * corr.x(), py_[ub] -= wb * corr.y(), pz_[ub] -= wb * corr.z();
+    px_[ua] = static_cast<float>(pa.x() + wa * corr.x()), py_[ua] = static_cast<float>(pa.y() + wa * corr.y());
+    pz_[ua] = static_cast<float>(pa.z() + wa * corr.z());
+    px_[ub] = static_cast<float>(pb.x() - wb * corr.x()), py_[ub] = static_cast<float>(pb.y() - wb * corr.y());
+    pz_[ub] = static_cast<float>(pb.z() - wb * corr.z());
   }
 }
 
@@ -350,21 +360,22 @@ void ClothXpbd::sweep_shape_contacts(const Vec3* c0, const Vec3* c1, int num_sph
       const Vec3   tan = rel - rel.dot(nr) * nr;
       const double tl  = tan.norm();
       if (tl > 1e-12) q -= std::min(mu * pen / tl, 1.0) * tan;
-      px_[u] = q.x(), py_[u] = q.y(), pz_[u] = q.z();
+      px_[u] = static_cast<float>(q.x()), py_[u] = static_cast<float>(q.y()), pz_[u] = static_cast<float>(q.z());
     }
   }
   // the ground, branch-free so it vectorizes (pen = 0 above the ground and for held particles)
-  double* __restrict__       px = px_.data();
-  double* __restrict__       py = py_.data();
-  double* __restrict__       pz = pz_.data();
-  const double* __restrict__ w  = w_.data();
+  float* __restrict__       px = px_.data();
+  float* __restrict__       py = py_.data();
+  float* __restrict__       pz = pz_.data();
+  const float* __restrict__ w  = w_.data();
+  const float               groundf = static_cast<float>(ground);
   for (std::int64_t i = 0; i < n; ++i) {
-    const double pen = std::max(0.0, ground - py[i]) * static_cast<double>(w[i] > 0.0);
+    const float pen = std::max(0.0f, groundf - py[i]) * static_cast<float>(w[i] > 0.0f);
     py[i] += pen;
     const double tx = px[i] - x[3 * i], tz = pz[i] - x[3 * i + 2];
     const double f  = std::min(mu * pen / std::max(std::sqrt(tx * tx + tz * tz), 1e-12), 1.0);
-    px[i] -= f * tx;
-    pz[i] -= f * tz;
+    px[i] = static_cast<float>(px[i] - f * tx);
+    pz[i] = static_cast<float>(pz[i] - f * tz);
   }
 }
 

@@ -34,7 +34,7 @@ struct XpbdConfig {
 struct ClothXpbdRun {
   std::int32_t first = 0, count = 0, stride = 1, offset = 1;
   std::int32_t lambda0 = 0;                   // index of its first multiplier
-  double       rest = 0.0, stiffness = 1.0;  // m, FleX stiffness in [0, 1]
+  float        rest = 0.0f, stiffness = 1.0f;  // m, FleX stiffness in [0, 1]
 };
 
 class ClothXpbd final : public ClothSolver {
@@ -62,10 +62,10 @@ class ClothXpbd final : public ClothSolver {
   ClothModel&               model_;
   XpbdConfig                cfg_;
   Eigen::VectorXd           y_;             // [6n] state: x then v
-  std::vector<double>       px_, py_, pz_;  // [n] positions being projected within a substep (SoA: the runs vectorize)
-  std::vector<double>       w_;             // [n] inverse mass in units of the particle mass: 1, or 0 if held
+  std::vector<float>        px_, py_, pz_;  // [n] positions being projected within a substep (SoA, float: the runs vectorize)
+  std::vector<float>        w_;             // [n] inverse mass in units of the particle mass: 1, or 0 if held
   std::vector<ClothXpbdRun>    runs_;          // every ClothModel spring once, in sweep order
-  std::vector<double>       lambda_;        // [springs] XPBD multipliers of the substep (times 1 / particle mass)
+  std::vector<float>        lambda_;        // [springs] XPBD multipliers of the substep (times 1 / particle mass)
   // contact candidates of the substep, from its predicted positions (the sweeps test only these)
   std::vector<std::array<std::int32_t, 2>> near_pairs_;   // self-contact pairs within (1 + margin) self_distance
   std::array<std::vector<std::int32_t>, 2> near_sphere_;  // free particles within (1 + margin) of each picker's reach

@@ -70,7 +70,7 @@ TEST(ClothXpbd, RestsOnTheGroundAtTheCollisionDistance) {
     ymax = std::max(ymax, y[3 * p + 1]);
   }
   std::printf("xpbd rest: y in [%.6f, %.6f] m, max |v| %.2e m/s\n", ymin, ymax, max_abs(y.tail(3 * n)));
-  EXPECT_GE(ymin, 0.005 - 1e-12);  // FleX collisionDistance: never below
+  EXPECT_GE(ymin, 0.005 - 1e-8);  // FleX collisionDistance: never below (but for float rounding)
   EXPECT_LT(ymax, 0.005 + 1e-5);
   EXPECT_LT(max_abs(y.tail(3 * n)), 0.02);  // at rest (asleep)
   EXPECT_LT(max_stretch_strain(m, y), 1e-3);
