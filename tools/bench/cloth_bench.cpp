@@ -10,7 +10,9 @@
 //                    [--smooth DELTA_m] [--feps EPS_m/s] [--stick K_t] [--friction MU] [--self-friction MU] [--self-feps EPS_m/s] [--stretch K_N/m] [--shear K_N/m] [--reuse 0|1] [--frame-stops 0|1] [--krylov 0|1]
 //                    [--fast-vectors 0|1] [--line-max-side N] [--images PX]   (PX > 0: also render the env's image each step)
 //                    [--trace 1]   (per env step: solver work, last step, worst local-error component)
-// Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock).
+// Solver counters are summed over all episodes' steps; CPU time is the process's (std::clock). With the
+// position-based solver (--method xpbd, or a config with env.integrator.method xpbd) "CVODE steps" are its
+// substeps, "Newton" its sweeps, and a last line splits its time into springs, self-contacts and the rest.
 // Each episode E draws its actions from its own stream (seed, E), so `--first E --episodes 1` replays it;
 // the summary ends with the median and the five slowest episodes' CPU-s.
 #include <algorithm>
