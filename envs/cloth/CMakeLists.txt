@@ -4,6 +4,8 @@ add_library(loom_cloth STATIC
   cloth_mesh.cpp
   cloth_projection.cpp
   cloth_sundials.cpp
+  cloth_solver.cpp
+  cloth_xpbd.cpp
   fast_nvector.cpp
   line_cholesky.cpp
   precond_linsol.cpp
@@ -24,3 +26,6 @@ target_compile_options(loom_cloth PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-un
 # fast_nvector.cpp's element-wise operations must round like SUNDIALS' serial ones: no FMA
 # contraction (-march=native would allow it).
 set_source_files_properties(fast_nvector.cpp PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
+
+# cloth_xpbd.cpp's constraint runs vectorize only if sqrt need not set errno (results unchanged).
+set_source_files_properties(cloth_xpbd.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno")

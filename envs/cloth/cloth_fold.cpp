@@ -88,7 +88,7 @@ void ClothFold::build_sim(int dimx, int dimy) {
   if (model_ && model_->dimx() == dimx && model_->dimy() == dimy) return;
   integ_.reset();
   model_  = std::make_unique<ClothModel>(dimx, dimy, cfg_.spacing, cfg_.physics);
-  integ_  = std::make_unique<ClothIntegrator>(*model_, cfg_.integrator);
+  integ_  = make_cloth_solver(*model_, cfg_.integrator);
   projector_ = std::make_unique<ContactProjector>(dimx, dimy, model_->self_distance(), cfg_.projection);
   if (cfg_.projection.enabled && integ_->projects_inside())
     integ_->set_projection([this](Eigen::Ref<Eigen::VectorXd> y) { return project_state(y); });

@@ -170,7 +170,7 @@ class ClothFold {
 
   Config                           cfg_;
   std::unique_ptr<ClothModel>      model_;
-  std::unique_ptr<ClothIntegrator> integ_;
+  std::unique_ptr<ClothSolver>     integ_;  // CVODE (the reference) or XPBD, by cfg.integrator.method
   std::unique_ptr<ContactProjector> projector_;
   Eigen::VectorXd                  frame_start_x_;    // [3n] positions at the current frame's start
   std::vector<std::uint8_t>        fixed_;            // [n] held particles (the projection's infinite masses)
