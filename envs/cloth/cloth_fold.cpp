@@ -89,7 +89,7 @@ void ClothFold::build_sim(int dimx, int dimy) {
   integ_.reset();
   model_  = std::make_unique<ClothModel>(dimx, dimy, cfg_.spacing, cfg_.physics);
   integ_  = make_cloth_solver(*model_, cfg_.integrator);
-  projector_ = std::make_unique<ContactProjector>(dimx, dimy, model_->self_distance(), cfg_.projection);
+  projector_ = std::make_unique<ContactProjector>(dimx, dimy, model_->self_distance(), cfg_.spacing, cfg_.projection);
   if (cfg_.projection.enabled && integ_->projects_inside())
     integ_->set_projection([this](Eigen::Ref<Eigen::VectorXd> y) { return project_state(y); });
   groups_ = fold_groups(dimx, dimy);

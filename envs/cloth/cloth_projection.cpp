@@ -38,8 +38,14 @@ bool normal(const Vec3& a, const Vec3& b, const Vec3& c, Vec3& n) {
 
 }  // namespace
 
-ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, const ProjectionConfig& cfg)
-    : cfg_(cfg), mesh_(dimx, dimy), h_(cfg.thickness * self_distance) {
+ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, double spacing, const ProjectionConfig& cfg)
+    : cfg_(cfg),
+      mesh_(dimx, dimy),
+      h_(cfg.thickness * self_distance),
+      // the particle pairs leave out rest neighbours nearer than 1.5 self distances (FleX's filter):
+      // nearer than that the layers' sides are not defined by the penalty either (2 cells at the
+      // `cpu` spacing, 3 at SoftGym's)
+      exclude_(std::max(cfg.exclude, static_cast<int>(std::ceil(1.5 * self_distance / spacing - 1e-9)))) {
   LOOM_CHECK(cfg.thickness >= 0.0 && cfg.iterations >= 1 && cfg.exclude >= 0,
              "invalid contact projection (thickness {}, iterations {}, exclude {})", cfg.thickness, cfg.iterations,
              cfg.exclude);
@@ -65,7 +71,7 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
       bool        own = false;
       double      vt  = 0.0;
       for (std::int32_t c : tr) {
-        own = own || mesh_.grid_distance(p, c) <= cfg_.exclude;
+        own = own || mesh_.grid_distance(p, c) <= exclude_;
         vt  = std::max(vt, speed_[static_cast<std::size_t>(c)]);
       }
       Vec3 n0;

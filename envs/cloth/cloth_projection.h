@@ -38,7 +38,8 @@ struct ProjectionConfig {
                                // after a frame (below the penalty's own rest separation, so the two
                                // do not fight in a laid fold)
   int    exclude    = 2;       // cells: triangles with a particle this near p in the rest grid are
-                               // p's own neighbourhood (a crease), never tested against p
+                               // p's own neighbourhood (a crease), never tested against p; at least
+                               // the penalty's own rest-neighbour radius, 1.5 self distances
   int    iterations = 4;       // Gauss-Seidel sweeps of the corrections
 };
 
@@ -52,7 +53,8 @@ struct ProjectionStats {
 
 class ContactProjector {
  public:
-  ContactProjector(int dimx, int dimy, double self_distance, const ProjectionConfig& cfg);
+  // spacing (m): the rest grid's, for the neighbourhood in cells
+  ContactProjector(int dimx, int dimy, double self_distance, double spacing, const ProjectionConfig& cfg);
 
   // At a frame's start (positions x_start and velocities v_start [3n], the last repaired state):
   // the candidate vertex-triangle pairs and the side of the triangle's plane each particle is on.
@@ -75,6 +77,7 @@ class ContactProjector {
   ProjectionConfig cfg_;
   ClothMesh        mesh_;
   double           h_;  // m, thickness x self_distance
+  int              exclude_;  // cells, cfg.exclude or the penalty's rest-neighbour radius if larger
   // this frame's: start positions, candidate pairs (particle, triangle, the side +1 / -1 of the
   // triangle's plane the particle started on)
   Eigen::VectorXd                          x_start_;

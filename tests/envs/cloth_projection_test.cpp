@@ -57,7 +57,7 @@ struct FoldFrame {
   Eigen::VectorXd      x0 = laid_fold(dimx, dimy, 0.005, 0.018);
   Eigen::VectorXd      y  = Eigen::VectorXd::Zero(6 * dimx * dimy);
   std::vector<std::uint8_t> fixed = std::vector<std::uint8_t>(dimx * dimy, 0);
-  ContactProjector     projector{dimx, dimy, model.self_distance(), cfg};
+  ContactProjector     projector{dimx, dimy, model.self_distance(), kSpacing, cfg};
 
   FoldFrame() {
     y.head(3 * dimx * dimy) = x0;
