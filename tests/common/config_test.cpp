@@ -282,6 +282,7 @@ TEST(Config, ClothPresetsEqualTheFormerCode) {
   ClothRunConfig softgym;
   softgym.env.resolution = "softgym";
   softgym.env.spacing    = 0.00625;
+  softgym.env.projection.enabled = false;  // the contact projection made CVODE fail there (envs/cloth/README.md)
   EXPECT_EQ(config::to_json(load_cloth_config("softgym")), config::to_json(softgym));
   EXPECT_EQ(config::to_json(ClothFoldConfig::named("softgym")), config::to_json(softgym.env));
   // the experts: gentle() the defaults, dmfd() the reference lift speed
