@@ -54,7 +54,7 @@ int ClothMesh::cell_coord(double v, int k) const {
   return std::isfinite(c) ? std::clamp(static_cast<int>(c), 0, dim_[static_cast<std::size_t>(k)] - 1) : 0;
 }
 
-void ClothMesh::build_lookup(Eigen::Ref<const Eigen::VectorXd> x, double pad, double cell, const Eigen::VectorXd* x_end) {
+void ClothMesh::build_lookup(Eigen::Ref<const Eigen::VectorXd> x, double pad, double cell) {
   const std::size_t nt = tris_.size();
   std::vector<Vec3> lo(nt), hi(nt);
   Vec3              all_lo = Vec3::Constant(std::numeric_limits<double>::infinity()), all_hi = -all_lo;
@@ -63,7 +63,6 @@ void ClothMesh::build_lookup(Eigen::Ref<const Eigen::VectorXd> x, double pad, do
     hi[t] = -lo[t];
     for (std::int32_t p : tris_[t]) {
       lo[t] = lo[t].cwiseMin(at(x, p)), hi[t] = hi[t].cwiseMax(at(x, p));
-      if (x_end) lo[t] = lo[t].cwiseMin(at(*x_end, p)), hi[t] = hi[t].cwiseMax(at(*x_end, p));
     }
     lo[t].array() -= pad;
     hi[t].array() += pad;

@@ -31,11 +31,9 @@ class ClothMesh {
   // Grid distance (in cells, Chebyshev) between particles p and q of the rest grid.
   int grid_distance(std::int32_t p, std::int32_t q) const;
 
-  // Builds the triangle lookup for positions x [3n] with every triangle's box grown by `pad` (m);
-  // the boxes of two position sets (a frame's start and end: the triangles' swept boxes) when
-  // x_end is given. Cell width `cell` (m).
-  void build_lookup(Eigen::Ref<const Eigen::VectorXd> x, double pad, double cell,
-                    const Eigen::VectorXd* x_end = nullptr);
+  // Builds the triangle lookup for positions x [3n] with every triangle's box grown by `pad` (m).
+  // Cell width `cell` (m).
+  void build_lookup(Eigen::Ref<const Eigen::VectorXd> x, double pad, double cell);
   // Calls fn(triangle index) once for every triangle whose (grown) box may overlap [lo, hi]
   // (call build_lookup first).
   template <class Fn>

@@ -64,6 +64,11 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
     speed_[static_cast<std::size_t>(p)] = std::isfinite(sp) ? sp : 0.0;
   }
   auto X0  = [&](std::int32_t p) -> Vec3 { return x_start_.segment<3>(3 * p); };
+  // every triangle's normal at the frame's start, once: the pairs' sides and the sweeps use them
+  normal0_.resize(tris.size());
+  normal0_ok_.resize(tris.size());
+  for (std::size_t t = 0; t < tris.size(); ++t)
+    normal0_ok_[t] = normal(X0(tris[t][0]), X0(tris[t][1]), X0(tris[t][2]), normal0_[t]) ? 1 : 0;
   auto add = [&](std::int32_t p, std::int32_t q) {  // p against q's triangles
     const Vec3 a = X0(p);
     for (std::int32_t t : mesh_.triangles_of(q)) {
@@ -74,9 +79,8 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
         own = own || mesh_.grid_distance(p, c) <= exclude_;
         vt  = std::max(vt, speed_[static_cast<std::size_t>(c)]);
       }
-      Vec3 n0;
-      if (own || !normal(X0(tr[0]), X0(tr[1]), X0(tr[2]), n0)) continue;
-      const double s0    = n0.dot(a - X0(tr[0]));
+      if (own || !normal0_ok_[static_cast<std::size_t>(t)]) continue;
+      const double s0    = normal0_[static_cast<std::size_t>(t)].dot(a - X0(tr[0]));
       const double reach = h_ + 1e-3 + 2.0 * frame_dt * (speed_[static_cast<std::size_t>(p)] + vt);
       if (s0 == 0.0 || !(std::abs(s0) <= reach)) continue;
       const Vec3 c  = (X0(tr[0]) + X0(tr[1]) + X0(tr[2])) / 3.0;
@@ -116,8 +120,9 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
     for (const auto& [pp, pt, pside] : pairs) {
       const auto&  tr = tris[static_cast<std::size_t>(pt)];
       const Vec3   xa = X(tr[0]), xb = X(tr[1]), xc = X(tr[2]), xp = X(pp);
-      Vec3         nr, w, n0;
-      if (!normal(xa, xb, xc, nr) || !normal(X0(tr[0]), X0(tr[1]), X0(tr[2]), n0)) continue;
+      const Vec3&  n0 = normal0_[static_cast<std::size_t>(pt)];  // defined: begin_frame kept only such pairs
+      Vec3         nr, w;
+      if (!normal(xa, xb, xc, nr)) continue;
       if (nr.dot(n0) < 0.0) nr = -nr;  // a triangle turned over in the frame keeps its sides
       const double s = nr.dot(xp - xa), side = pside;
       if (side * s >= (1.0 - 1e-6) * h_) continue;  // apart on its own side (rounding: not again)

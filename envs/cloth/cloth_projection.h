@@ -82,6 +82,8 @@ class ContactProjector {
   // triangle's plane the particle started on)
   Eigen::VectorXd                          x_start_;
   std::vector<std::array<std::int32_t, 3>> pairs_;
+  std::vector<Eigen::Vector3d>             normal0_;     // [triangles] unit normals at the frame's start
+  std::vector<std::uint8_t>                normal0_ok_;  // [triangles] 0: degenerate, no normal
   std::vector<double>                      speed_;  // [n] m/s at the frame's start
 };
 

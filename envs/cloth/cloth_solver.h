@@ -22,7 +22,6 @@ struct IntegratorStats {
   long   steps = 0, rhs_evals = 0, newton_iters = 0, krylov_iters = 0;
   long   prec_setups = 0, prec_solves = 0, conv_fails = 0, err_fails = 0, reinits = 0;
   long   retries = 0;       // arkode_euler: frames redone with retry_factor x the substeps
-  long   projections = 0, projected = 0;  // cvode_bdf: projection calls; calls that changed the state
   double cvode_seconds = 0.0;   // wall time inside the solver (CVode(), or the substeps)
   double rhs_seconds = 0.0, psetup_seconds = 0.0, psolve_seconds = 0.0;
   // xpbd: wall time in the sweeps' spring constraints, self-contacts, and ground + picker contacts

@@ -219,7 +219,6 @@ struct Callbacks {
     auto&              im   = *self->impl_;
     const Map          y    = as_map(ycur);
     Map                c    = as_map(corr);
-    ++self->stats_.projections;
     if (!y.allFinite()) return 1;  // recoverable: CVODE retries with a smaller step
     c.setZero();
     if (im.projection) {
@@ -232,7 +231,6 @@ struct Callbacks {
       }
       if (changed) {
         c = im.y_proj - y;
-        ++self->stats_.projected;
       }
     }
     return 0;
