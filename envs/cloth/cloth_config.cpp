@@ -64,6 +64,9 @@ const config::Table<ClothPhysics>& config_table(const ClothPhysics*) {
     t.field("self_distance", &C::self_distance, "m, particle interaction radius").check(non_negative, ">= 0");
     t.field("picker_radius", &C::picker_radius, "m").check(positive, "> 0");
     t.field("picker_contact", &C::picker_contact, "m, particle-shape contact distance").check(non_negative, ">= 0");
+    t.field("picker_contact_min_y", &C::picker_contact_min_y,
+            "m, lowest centre height of a picker's contact sphere; 0 = its centre (SoftGym)")
+        .check(non_negative, ">= 0");
   });
 }
 

@@ -263,13 +263,14 @@ void ClothFold::stage_contacts() {
     model_->begin_frame(frame_start_x_);
     return;
   }
-  // with the projection, the pairs' margin covers two particles approaching each other at twice
-  // the fastest speed now for the frame (the default half self distance misses fast layers)
+  // with the projection, its pairs' margin covers two particles approaching each other at twice
+  // the fastest speed now for the frame (the default half self distance misses fast layers);
+  // the penalty keeps the default margin
   const std::int64_t n = model_->num_particles();
   const auto   v    = integ_->state().tail(3 * n);
   const double vmax = std::sqrt(3.0) * max_abs(v);
-  model_->begin_frame(frame_start_x_, 4.0 * vmax * cfg_.frame_dt);
-  projector_->begin_frame(frame_start_x_, v, cfg_.frame_dt, model_->self_pairs());
+  model_->begin_frame(frame_start_x_, 0.0, 4.0 * vmax * cfg_.frame_dt);
+  projector_->begin_frame(frame_start_x_, v, cfg_.frame_dt, model_->wide_pairs());
   // the held set is fixed within a frame (a pick or release happens in stage_pickers)
   fixed_.assign(static_cast<std::size_t>(n), 0);
   for (std::int32_t p : model_->kinematic()) fixed_[static_cast<std::size_t>(p)] = 1;

@@ -180,6 +180,20 @@ void ClothModel::build_self_pairs(Eigen::Ref<const Eigen::VectorXd> x, double ma
   }
 }
 
+void ClothModel::begin_frame(Eigen::Ref<const Eigen::VectorXd> x, double margin, double wide_margin) {
+  const double narrow = std::max(margin, 0.5 * self_distance_);
+  wide_               = wide_margin > narrow;
+  build_self_pairs(x, wide_ ? wide_margin : narrow);
+  if (wide_) {
+    wide_pairs_.swap(self_pairs_);
+    const double reach2 = (self_distance_ + narrow) * (self_distance_ + narrow);
+    self_pairs_.clear();
+    for (const auto& pq : wide_pairs_)
+      if ((at(x, pq[1]) - at(x, pq[0])).squaredNorm() < reach2) self_pairs_.push_back(pq);
+  }
+  update_friction_anchors(x);
+}
+
 void ClothModel::clear_friction_anchors() { std::fill(anchored_.begin(), anchored_.end(), 0); }
 
 void ClothModel::update_friction_anchors(Eigen::Ref<const Eigen::VectorXd> x) {
@@ -282,14 +296,14 @@ void ClothModel::rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<E
   const double reach = ph.picker_radius + ph.picker_contact;
   for (const Sphere& sp : spheres_) {
     if (!sp.active) continue;
-    const Vec3 c = sp.c0 + sp.vel * (t - frame_t0);
+    const SphereContact sc = sphere_contact(sp, t, frame_t0, ph.picker_contact_min_y);
     for (std::int64_t p = 0; p < n; ++p) {
-      const Vec3   d  = at(x, p) - c;
+      const Vec3   d  = at(x, p) - sc.c;
       const double r2 = d.squaredNorm();
       if (r2 >= reach * reach || r2 < 1e-24) continue;
       const double r  = std::sqrt(r2);
       const Vec3   nr = d / r;
-      const double fn = contact_force(ph, reach - r, (at(v, p) - sp.vel).dot(nr)).f;
+      const double fn = contact_force(ph, reach - r, (at(v, p) - sc.vel).dot(nr)).f;
       a.segment<3>(3 * p) += fn * nr;
     }
   }
@@ -368,15 +382,15 @@ void ClothModel::jacobian_pieces(double t, Eigen::Ref<const Eigen::VectorXd> y, 
   const double reach = ph.picker_radius + ph.picker_contact;
   for (const Sphere& sp : spheres_) {
     if (!sp.active) continue;
-    const Vec3 c = sp.c0 + sp.vel * (t - frame_t0);
+    const SphereContact sc = sphere_contact(sp, t, frame_t0, ph.picker_contact_min_y);
     for (std::int64_t p = 0; p < n; ++p) {
-      const Vec3   d  = at(x, p) - c;
+      const Vec3   d  = at(x, p) - sc.c;
       const double r2 = d.squaredNorm();
       if (r2 >= reach * reach || r2 < 1e-24) continue;
       const double r   = std::sqrt(r2);
       const Vec3   nr  = d / r;
       const auto   u   = static_cast<std::size_t>(p);
-      const ContactForce    cf = contact_force(ph, reach - r, (at(v, p) - sp.vel).dot(nr));
+      const ContactForce    cf = contact_force(ph, reach - r, (at(v, p) - sc.vel).dot(nr));
       const Eigen::Matrix3d nn = nr * nr.transpose();
       out.kd[u] += std::max(0.0, cf.df_dpen) * nn;
       out.cd[u] -= cf.df_dvsep * nn;

@@ -52,6 +52,13 @@ struct ClothPhysics {
   double self_distance    = 0.01125;  // m, FleX particle interaction radius; raised to 0.8*spacing
   double picker_radius    = 0.05;     // m, picker sphere
   double picker_contact   = 0.005;    // m, FleX collisionDistance for particle-shape contact
+  double picker_contact_min_y = 0.0;  // m, the lowest the centre of a picker's contact sphere goes
+                                      // (0: its centre, SoftGym's). A picker centre may go down to
+                                      // 0.05, where its contact shell (0.055) reaches 5 mm into the
+                                      // ground: a particle under it is squeezed between two penalties
+                                      // (and, with the projection, fought over by the floor). 0.06 =
+                                      // radius + picker_contact + ground_offset keeps the shell at a
+                                      // resting particle's height; the `cpu` preset's setting
 };
 
 enum class SpringKind : std::uint8_t { stretch, shear, bend };
@@ -69,6 +76,20 @@ struct Sphere {
   Eigen::Vector3d vel = Eigen::Vector3d::Zero();
   bool            active = false;
 };
+
+// Where a picker sphere's contact is at time t: its centre, held at or above min_y (and its
+// velocity, without the vertical part while held there).
+struct SphereContact {
+  Eigen::Vector3d c, vel;
+};
+inline SphereContact sphere_contact(const Sphere& s, double t, double t0, double min_y) {
+  SphereContact sc{s.c0 + s.vel * (t - t0), s.vel};
+  if (sc.c.y() < min_y) {
+    sc.c.y()   = min_y;
+    sc.vel.y() = std::max(sc.vel.y(), 0.0);
+  }
+  return sc;
+}
 
 // Per-particle 3x3 blocks and per-spring rank-1 pieces of -df/dx and -df/dv, divided by the
 // particle mass (all particles weigh the same). The preconditioner is built from these.
@@ -133,13 +154,15 @@ class ClothModel {
   void clear_friction_anchors();
 
   // Everything done once per frame before integrating it: self-collision pairs (within
-  // self_distance + margin, at least half the self distance) and anchors.
-  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x, double margin = 0.0) {
-    build_self_pairs(x, std::max(margin, 0.5 * self_distance_));
-    update_friction_anchors(x);
-  }
+  // self_distance + margin, at least half the self distance) and anchors. A wider wide_margin
+  // also keeps the pairs within self_distance + wide_margin (wide_pairs(), for the contact
+  // projection), while the penalty forces still look at the narrow ones only: the wide set is
+  // several times larger under fast motion, and every rhs evaluation walks the penalty's.
+  void begin_frame(Eigen::Ref<const Eigen::VectorXd> x, double margin = 0.0, double wide_margin = 0.0);
   std::size_t num_self_pairs() const { return self_pairs_.size(); }
   const std::vector<std::array<std::int32_t, 2>>& self_pairs() const { return self_pairs_; }  // (p, q), p < q
+  // the pairs within self_distance + max(margin, wide_margin) of the last begin_frame
+  const std::vector<std::array<std::int32_t, 2>>& wide_pairs() const { return wide_ ? wide_pairs_ : self_pairs_; }
 
   // ydot = f(t, y): xdot = v; vdot = F / m (kinematic particles: xdot = vel, vdot = 0). y, ydot are [6n].
   void rhs(double t, Eigen::Ref<const Eigen::VectorXd> y, Eigen::Ref<Eigen::VectorXd> ydot) const;
@@ -159,6 +182,8 @@ class ClothModel {
   mutable Eigen::VectorXd   v_eff_;   // [3n] rhs scratch: the state's v with kinematic velocities prescribed
   std::array<Sphere, 2>     spheres_;
   std::vector<std::array<std::int32_t, 2>> self_pairs_;
+  std::vector<std::array<std::int32_t, 2>> wide_pairs_;  // valid when wide_
+  bool                                     wide_ = false;
   std::vector<Eigen::Vector2d> anchor_;    // [n] xz of the ground friction anchor
   std::vector<std::uint8_t>    anchored_;  // [n]
   // cell grid scratch (no allocation per frame once sized)

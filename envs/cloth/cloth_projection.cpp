@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "common/error.h"
 
@@ -69,35 +70,79 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
   normal0_ok_.resize(tris.size());
   for (std::size_t t = 0; t < tris.size(); ++t)
     normal0_ok_[t] = normal(X0(tris[t][0]), X0(tris[t][1]), X0(tris[t][2]), normal0_[t]) ? 1 : 0;
-  auto add = [&](std::int32_t p, std::int32_t q) {  // p against q's triangles
-    const Vec3 a = X0(p);
-    for (std::int32_t t : mesh_.triangles_of(q)) {
-      const auto& tr  = tris[static_cast<std::size_t>(t)];
-      bool        own = false;
-      double      vt  = 0.0;
-      for (std::int32_t c : tr) {
-        own = own || mesh_.grid_distance(p, c) <= exclude_;
-        vt  = std::max(vt, speed_[static_cast<std::size_t>(c)]);
-      }
-      if (own || !normal0_ok_[static_cast<std::size_t>(t)]) continue;
-      const double s0    = normal0_[static_cast<std::size_t>(t)].dot(a - X0(tr[0]));
-      const double reach = h_ + 1e-3 + 2.0 * frame_dt * (speed_[static_cast<std::size_t>(p)] + vt);
-      if (s0 == 0.0 || !(std::abs(s0) <= reach)) continue;
-      const Vec3 c  = (X0(tr[0]) + X0(tr[1]) + X0(tr[2])) / 3.0;
-      double     rc = 0.0;
-      for (std::int32_t k : tr) rc = std::max(rc, (X0(k) - c).norm());
-      if ((a - c).norm() > rc + reach) continue;  // beside the triangle by more than the reach
-      pairs_.push_back({p, t, s0 > 0.0 ? 1 : -1});
-    }
-  };
+  // every particle's partners (both directions of each pair), so that each of p's candidate
+  // triangles is tested once, however many of its corners are p's partners
+  partner_start_.assign(static_cast<std::size_t>(n) + 1, 0);
   for (const auto& [p, q] : particle_pairs) {
-    add(p, q);
-    add(q, p);
+    ++partner_start_[static_cast<std::size_t>(p) + 1];
+    ++partner_start_[static_cast<std::size_t>(q) + 1];
   }
-  // a triangle reached through two or three of its corners is one candidate (sorted, so the
-  // sweeps' order is fixed)
-  std::sort(pairs_.begin(), pairs_.end());
-  pairs_.erase(std::unique(pairs_.begin(), pairs_.end()), pairs_.end());
+  for (std::int64_t p = 0; p < n; ++p) partner_start_[static_cast<std::size_t>(p) + 1] += partner_start_[static_cast<std::size_t>(p)];
+  partner_items_.resize(2 * particle_pairs.size());
+  {
+    std::vector<std::int32_t>& cursor = partner_cursor_;
+    cursor.assign(partner_start_.begin(), partner_start_.end() - 1);
+    for (const auto& [p, q] : particle_pairs) {
+      partner_items_[static_cast<std::size_t>(cursor[static_cast<std::size_t>(p)]++)] = q;
+      partner_items_[static_cast<std::size_t>(cursor[static_cast<std::size_t>(q)]++)] = p;
+    }
+  }
+  // per particle q, bounds over q's triangles (the fastest corner's speed, the largest radius
+  // around the centroid): p cannot reach any of q's triangles when it is farther from q than
+  // 2 radius + reach (q is a corner, within one radius of the centroid)
+  near_speed_.assign(static_cast<std::size_t>(n), 0.0);
+  near_radius_.assign(static_cast<std::size_t>(n), 0.0);
+  for (const auto& tr : tris) {
+    const Vec3 c  = (X0(tr[0]) + X0(tr[1]) + X0(tr[2])) / 3.0;
+    double     rc = 0.0, vt = 0.0;
+    for (std::int32_t k : tr) {
+      rc = std::max(rc, (X0(k) - c).norm());
+      vt = std::max(vt, speed_[static_cast<std::size_t>(k)]);
+    }
+    for (std::int32_t k : tr) {
+      auto& r = near_radius_[static_cast<std::size_t>(k)];
+      auto& w = near_speed_[static_cast<std::size_t>(k)];
+      r       = std::max(r, std::isfinite(rc) ? rc : std::numeric_limits<double>::infinity());
+      w       = std::max(w, vt);
+    }
+  }
+  stamp_.assign(tris.size(), -1);
+  const int dimx = mesh_.dimx();
+  for (std::int32_t p = 0; p < static_cast<std::int32_t>(n); ++p) {
+    const auto first = pairs_.size();
+    const Vec3 a     = X0(p);
+    const int  pc = p % dimx, pr = p / dimx;
+    for (std::int32_t u = partner_start_[static_cast<std::size_t>(p)]; u < partner_start_[static_cast<std::size_t>(p) + 1];
+         ++u) {
+      const std::int32_t q   = partner_items_[static_cast<std::size_t>(u)];
+      const auto         uq  = static_cast<std::size_t>(q);
+      const double       far = 2.0 * near_radius_[uq] + h_ + 1e-3 +
+                         2.0 * frame_dt * (speed_[static_cast<std::size_t>(p)] + near_speed_[uq]);
+      if ((a - X0(q)).norm() > far) continue;  // every triangle of q is out of reach
+      for (std::int32_t t : mesh_.triangles_of(q)) {
+        if (stamp_[static_cast<std::size_t>(t)] == p) continue;  // reached through another corner
+        stamp_[static_cast<std::size_t>(t)] = p;
+        const auto& tr  = tris[static_cast<std::size_t>(t)];
+        bool        own = false;
+        double      vt  = 0.0;
+        for (std::int32_t c : tr) {
+          own = own || std::max(std::abs(pc - c % dimx), std::abs(pr - c / dimx)) <= exclude_;
+          vt  = std::max(vt, speed_[static_cast<std::size_t>(c)]);
+        }
+        if (own || !normal0_ok_[static_cast<std::size_t>(t)]) continue;
+        const double s0    = normal0_[static_cast<std::size_t>(t)].dot(a - X0(tr[0]));
+        const double reach = h_ + 1e-3 + 2.0 * frame_dt * (speed_[static_cast<std::size_t>(p)] + vt);
+        if (s0 == 0.0 || !(std::abs(s0) <= reach)) continue;
+        const Vec3 c  = (X0(tr[0]) + X0(tr[1]) + X0(tr[2])) / 3.0;
+        double     rc = 0.0;
+        for (std::int32_t k : tr) rc = std::max(rc, (X0(k) - c).norm());
+        if ((a - c).norm() > rc + reach) continue;  // beside the triangle by more than the reach
+        pairs_.push_back({p, t, s0 > 0.0 ? 1 : -1});
+      }
+    }
+    // by particle, then triangle: the sweeps' order is fixed
+    std::sort(pairs_.begin() + static_cast<std::ptrdiff_t>(first), pairs_.end());
+  }
 }
 
 ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::span<const std::uint8_t> fixed) const {

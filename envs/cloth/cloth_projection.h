@@ -85,6 +85,10 @@ class ContactProjector {
   std::vector<Eigen::Vector3d>             normal0_;     // [triangles] unit normals at the frame's start
   std::vector<std::uint8_t>                normal0_ok_;  // [triangles] 0: degenerate, no normal
   std::vector<double>                      speed_;  // [n] m/s at the frame's start
+  // begin_frame's scratch: each particle's pair partners (CSR) and the last particle that
+  // visited each triangle
+  std::vector<std::int32_t> partner_start_, partner_items_, partner_cursor_, stamp_;
+  std::vector<double>       near_speed_, near_radius_;  // [n] over each particle's triangles
 };
 
 }  // namespace loom::envs::cloth

@@ -278,6 +278,7 @@ TEST(Config, ClothPresetsEqualTheFormerCode) {
   using namespace envs::cloth;
   // ClothFoldConfig::cpu() was the defaults, softgym() the defaults at SoftGym's spacing.
   ClothRunConfig cpu;
+  cpu.env.physics.picker_contact_min_y = 0.06;  // the picker's contact shell kept off the ground (issue 24)
   EXPECT_EQ(config::to_json(load_cloth_config("cpu")), config::to_json(cpu));
   ClothRunConfig softgym;
   softgym.env.resolution = "softgym";

@@ -200,6 +200,56 @@ TEST(ClothModel, SelfPairsAreTheBruteForceSet) {
     if (scene == 2 || scene == 5) {
       EXPECT_GT(want.size(), static_cast<std::size_t>(n)) << "scene " << scene;
     }
+    // begin_frame with a wider margin for the projection: the wide set at that margin, the
+    // penalty's the same as before
+    const double wide = 3.0 * margin, wide_reach = reach - margin + wide;
+    m.begin_frame(x, margin, wide);
+    std::vector<std::array<std::int32_t, 2>> narrow = m.self_pairs(), wide_got = m.wide_pairs(), wide_want;
+    for (int p = 0; p < n; ++p)
+      for (int q = p + 1; q < n; ++q) {
+        const int dr = q / dimx - p / dimx, dc = q % dimx - p % dimx;
+        if (dr * dr + dc * dc < lim * lim) continue;
+        if ((x.segment<3>(3 * q) - x.segment<3>(3 * p)).squaredNorm() < wide_reach * wide_reach) wide_want.push_back({p, q});
+      }
+    std::sort(narrow.begin(), narrow.end());
+    std::sort(wide_got.begin(), wide_got.end());
+    EXPECT_EQ(narrow, want) << "scene " << scene;
+    EXPECT_EQ(wide_got, wide_want) << "scene " << scene;
+    if (scene == 2) {
+      EXPECT_GT(wide_want.size(), want.size());
+    }
+  }
+}
+
+// A picker at its lowest height (centre 0.05 m) over a particle resting on the ground: SoftGym's
+// sphere (contact shell 0.055 m) pushes it down into the ground; the lifted contact (centre held
+// at 0.06 m) leaves it resting, and still pushes a particle beside the sphere in the air outward.
+TEST(ClothPhysics, ALiftedPickerContactDoesNotPressARestingParticleIntoTheGround) {
+  ClothPhysics ph;
+  ph.air_drag = 0.0;
+  for (const double min_y : {0.0, 0.06}) {
+    ph.picker_contact_min_y = min_y;
+    ClothModel m(2, 2, 0.1, ph);  // particles 0.1 m apart: the sphere reaches one of them only
+    Eigen::VectorXd y = Eigen::VectorXd::Zero(6 * 4), ydot(6 * 4), ydot_free(6 * 4);
+    y.head(12) = m.flat_positions(0.0049);
+    y[3 + 1]   = 0.03;
+    m.begin_frame(y.head(12));
+    m.rhs(0.0, y, ydot_free);
+    m.spheres()[0].c0     = y.segment<3>(0) + Eigen::Vector3d(0.0, 0.05 - 0.0049, 0.0);  // above particle 0
+    m.spheres()[0].active = true;
+    // particle 1 is in the air: the other sphere beside it
+    m.spheres()[1].c0     = Eigen::Vector3d(y[3] + 0.04, 0.05, y[5]);
+    m.spheres()[1].active = true;
+    m.rhs(0.0, y, ydot);
+    const double dvy0 = ydot[12 + 1] - ydot_free[12 + 1], dvx1 = ydot[12 + 3] - ydot_free[12 + 3];
+    std::printf("picker contact centre >= %.2f m: extra vertical acceleration of the particle under it %.2f m/s^2, "
+                "horizontal of the one beside it %.2f m/s^2\n", min_y, dvy0, dvx1);
+    if (min_y == 0.0) {
+      EXPECT_LT(dvy0, -1.0);  // pressed down
+    } else {
+      EXPECT_EQ(dvy0, 0.0);
+    }
+    EXPECT_LT(dvx1, -1.0);  // pushed away from the sphere (-x) either way
   }
 }
 

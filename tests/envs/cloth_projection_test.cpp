@@ -116,9 +116,12 @@ struct PressedFold {
   double lowest_particle         = 1e9;  // m, over every step
 };
 
-PressedFold press_fold(bool projection) {
+// lifted: the `cpu` preset's picker contact, whose shell stays above the ground; otherwise
+// SoftGym's, reaching 5 mm into it at the picker's lowest height
+PressedFold press_fold(bool projection, bool lifted) {
   ClothFoldConfig cfg    = ClothFoldConfig::cpu();
   cfg.projection.enabled = projection;
+  if (!lifted) cfg.physics.picker_contact_min_y = 0.0;
   Batch<ClothFold> batch(cfg, 1);
   ClothFold&       env  = batch.env(0);
   const Slot       slot = batch.buffers().slot(0);
@@ -147,13 +150,15 @@ PressedFold press_fold(bool projection) {
 }
 
 TEST(ClothFoldContact, AFoldPressedAndDraggedByAPickerNeitherCrossesNorSinks) {
-  const PressedFold on = press_fold(true);
-  std::printf("pressed fold, projection on: %d self-intersecting steps, lowest particle %.5f m\n",
-              on.self_intersecting_steps, on.lowest_particle);
-  EXPECT_EQ(on.self_intersecting_steps, 0);
-  EXPECT_GE(on.lowest_particle, -1e-3);
-  const PressedFold off = press_fold(false);
-  std::printf("pressed fold, projection off: %d self-intersecting steps, lowest particle %.5f m\n",
+  for (const bool lifted : {true, false}) {
+    const PressedFold on = press_fold(true, lifted);
+    std::printf("pressed fold, projection on, %s picker contact: %d self-intersecting steps, lowest particle %.5f m\n",
+                lifted ? "lifted" : "SoftGym's", on.self_intersecting_steps, on.lowest_particle);
+    EXPECT_EQ(on.self_intersecting_steps, 0);
+    EXPECT_GE(on.lowest_particle, -1e-3);
+  }
+  const PressedFold off = press_fold(false, false);
+  std::printf("pressed fold, projection off, SoftGym's picker contact: %d self-intersecting steps, lowest particle %.5f m\n",
               off.self_intersecting_steps, off.lowest_particle);
   EXPECT_LT(off.lowest_particle, -1e-3);  // the check can fail: the penalty alone lets the cloth sink
 }
