@@ -322,6 +322,7 @@ bool ClothFold::project_state(Eigen::Ref<Eigen::VectorXd> y) {
   ++projection_totals_.corrected;
   projection_totals_.crossings += st.crossings;
   projection_totals_.proximity += st.proximity;
+  projection_totals_.crease += st.crease;
   projection_totals_.floor += st.floor;
   return true;
 }

@@ -26,7 +26,7 @@ struct VariationSet;
 // What the post-frame contact projection has done since construction (ClothFold::projection_totals()).
 struct ProjectionTotals {
   long calls = 0, corrected = 0;            // states projected (CVODE steps); those that needed a correction
-  long crossings = 0, proximity = 0, floor = 0;  // corrections by kind (ProjectionStats), summed
+  long crossings = 0, proximity = 0, floor = 0, crease = 0;  // corrections by kind (ProjectionStats), summed
   long held_floor_clamps = 0;               // frames in which a held particle was kept above the floor
 };
 

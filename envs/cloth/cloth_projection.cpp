@@ -47,7 +47,8 @@ ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, dou
       // nearer than that the layers' sides are not defined by the penalty either (2 cells at the
       // `cpu` spacing, 3 at SoftGym's)
       exclude_(std::max(cfg.exclude, static_cast<int>(std::ceil(1.5 * self_distance / spacing - 1e-9)))) {
-  LOOM_CHECK(cfg.thickness >= 0.0 && cfg.iterations >= 1 && cfg.exclude >= 0,
+  crease_d_ = cfg.crease * self_distance;
+  LOOM_CHECK(cfg.thickness >= 0.0 && cfg.iterations >= 1 && cfg.exclude >= 0 && cfg.crease >= 0.0,
              "invalid contact projection (thickness {}, iterations {}, exclude {})", cfg.thickness, cfg.iterations,
              cfg.exclude);
 }
@@ -56,6 +57,7 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
                                    double frame_dt, std::span<const std::array<std::int32_t, 2>> particle_pairs) {
   x_start_ = x_start;
   pairs_.clear();
+  crease_pairs_.clear();
   if (!cfg_.enabled || h_ <= 0.0) return;
   const auto&        tris = mesh_.triangles();
   const std::int64_t n    = x_start.size() / 3;
@@ -108,6 +110,9 @@ void ContactProjector::begin_frame(Eigen::Ref<const Eigen::VectorXd> x_start, Ei
   }
   stamp_.assign(tris.size(), -1);
   const int dimx = mesh_.dimx();
+  if (crease_d_ > 0.0)
+    for (const auto& pq : particle_pairs)
+      if (mesh_.grid_distance(pq[0], pq[1]) <= exclude_) crease_pairs_.push_back(pq);
   for (std::int32_t p = 0; p < static_cast<std::int32_t>(n); ++p) {
     const auto first = pairs_.size();
     const Vec3 a     = X0(p);
@@ -209,6 +214,26 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
       }
       ++fixed_now;
       if (sweep == 0) ++(crossed ? st.crossings : st.proximity);
+    }
+    for (const auto& [p, q] : crease_pairs_) {  // a crease's two sides kept apart
+      const Vec3   d  = X(p) - X(q);
+      const double r2 = d.squaredNorm();
+      if (r2 >= (1.0 - 1e-6) * crease_d_ * crease_d_) continue;
+      const double wp = fixed[static_cast<std::size_t>(p)] ? 0.0 : 1.0, wq = fixed[static_cast<std::size_t>(q)] ? 0.0 : 1.0;
+      if (!(wp + wq > 0.0) || !(r2 > 1e-24)) continue;
+      const double r = std::sqrt(r2);
+      const Vec3   nr = d / r;
+      const double lam = (crease_d_ - r) / (wp + wq);
+      X(p) += wp * lam * nr;
+      X(q) -= wq * lam * nr;
+      const double vn = nr.dot(V(p) - V(q));
+      if (vn < 0.0) {
+        const double mu = -vn / (wp + wq);
+        V(p) += wp * mu * nr;
+        V(q) -= wq * mu * nr;
+      }
+      ++fixed_now;
+      if (sweep == 0) ++st.crease;
     }
     for (std::int64_t p = 0; p < n; ++p) {  // the floor last: it is never given up for the cloth
       if (fixed[static_cast<std::size_t>(p)] || !(x[3 * p + 1] < cfg_.floor_min)) continue;

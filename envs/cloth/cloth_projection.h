@@ -14,7 +14,11 @@
 //      moved back to `thickness` on the side it started the frame on; the triangle's particles
 //      take the opposite share (equal masses, barycentric weights), and the approaching part of
 //      the relative normal velocity is removed (an inelastic impulse);
-//   2. the floor: a particle below `floor_min` is lifted to it and its downward velocity removed.
+//   2. creases: two particles within `exclude` cells of each other in the rest grid (left out of
+//      step 1) nearer than `crease` self distances are pushed apart to it, their approaching
+//      velocity removed. A cell folded flat over its neighbour crosses it along the diagonals
+//      with no particle passing through a triangle; keeping the crease open prevents most of it;
+//   3. the floor: a particle below `floor_min` is lifted to it and its downward velocity removed.
 // Both are repeated `iterations` times (a correction may create another); held particles never
 // move (infinite mass). A state that needed no correction is left bit for bit as it was.
 #pragma once
@@ -41,6 +45,9 @@ struct ProjectionConfig {
                                // p's own neighbourhood (a crease), never tested against p; at least
                                // the penalty's own rest-neighbour radius, 1.5 self distances
   int    iterations = 4;       // Gauss-Seidel sweeps of the corrections
+  double crease     = 0.5;     // x the model's self_distance: the least distance kept between two
+                               // particles of one crease (pairs within `exclude` cells, which the
+                               // vertex-triangle test leaves out); 0 = off
 };
 
 // What one projection did.
@@ -48,7 +55,8 @@ struct ProjectionStats {
   int crossings = 0;  // vertex-triangle pairs that had crossed during the frame (put back)
   int proximity = 0;  // pairs closer than the thickness on their own side (pushed apart)
   int floor     = 0;  // particles lifted to floor_min
-  bool changed() const { return crossings + proximity + floor > 0; }
+  int crease    = 0;  // crease pairs pushed apart to the crease distance
+  bool changed() const { return crossings + proximity + floor + crease > 0; }
 };
 
 class ContactProjector {
@@ -82,6 +90,8 @@ class ContactProjector {
   // triangle's plane the particle started on)
   Eigen::VectorXd                          x_start_;
   std::vector<std::array<std::int32_t, 3>> pairs_;
+  std::vector<std::array<std::int32_t, 2>> crease_pairs_;  // particle pairs within `exclude` cells
+  double                                   crease_d_ = 0.0;  // m
   std::vector<Eigen::Vector3d>             normal0_;     // [triangles] unit normals at the frame's start
   std::vector<std::uint8_t>                normal0_ok_;  // [triangles] 0: degenerate, no normal
   std::vector<double>                      speed_;  // [n] m/s at the frame's start

@@ -87,6 +87,48 @@ TEST(ClothProjection, PutsBackAParticleThatPassedThroughTheOtherLayer) {
   EXPECT_GT(f.y[3 * (n + p) + 1], -0.8);
 }
 
+// A crease folded shut: particle (4,4) laid 3 mm beside (2,4), two cells away in the rest grid
+// (so no vertex-triangle pair sees them). The crease step opens it to `crease` self distances;
+// a held particle stays put and the other takes the whole correction; crease 0 leaves it shut.
+TEST(ClothProjection, KeepsACreaseFromClosingFlat) {
+  for (const double crease : {0.5, 0.0}) {
+    for (const bool held : {false, true}) {
+      constexpr int    dimx = 8, dimy = 10, n = dimx * dimy;
+      ClothPhysics     phys;
+      ClothModel       model{dimx, dimy, kSpacing, phys};
+      ProjectionConfig cfg;
+      cfg.crease = crease;
+      ContactProjector projector{dimx, dimy, model.self_distance(), kSpacing, cfg};
+      Eigen::VectorXd  x0 = model.flat_positions(0.05);
+      const int        p = 4 * dimx + 2, q = 4 * dimx + 4;
+      x0.segment<3>(3 * q) = x0.segment<3>(3 * p) + Eigen::Vector3d(0.0, 0.003, 0.0);
+      Eigen::VectorXd y = Eigen::VectorXd::Zero(6 * n);
+      y.head(3 * n)     = x0;
+      y[3 * (n + q) + 1] = -0.5;  // closing further
+      model.build_self_pairs(x0, 0.5 * model.self_distance());
+      projector.begin_frame(x0, y.tail(3 * n), 0.01, model.self_pairs());
+      std::vector<std::uint8_t> fixed(n, 0);
+      fixed[static_cast<std::size_t>(p)] = held ? 1 : 0;
+      const Eigen::Vector3d xp = x0.segment<3>(3 * p);
+      const ProjectionStats st = projector.project(y, fixed);
+      const double          d  = (y.segment<3>(3 * q) - y.segment<3>(3 * p)).norm();
+      if (crease == 0.0) {
+        EXPECT_EQ(st.crease, 0);
+        EXPECT_NEAR(d, 0.003, 1e-12);
+        continue;
+      }
+      EXPECT_EQ(st.crease, 1);
+      EXPECT_NEAR(d, crease * model.self_distance(), 1e-9) << "held " << held;
+      EXPECT_GE(y[3 * (n + q) + 1] - y[3 * (n + p) + 1], -1e-12);  // no longer closing
+      if (held) {
+        EXPECT_EQ(Eigen::Vector3d(y.segment<3>(3 * p)), xp);
+      } else {
+        EXPECT_LT(y[3 * p + 1], xp.y());  // both sides move
+      }
+    }
+  }
+}
+
 TEST(ClothProjection, LiftsParticlesToTheFloorButNotHeldOnes) {
   FoldFrame f;
   const int n    = f.dimx * f.dimy;

@@ -303,9 +303,9 @@ int main(int argc, char** argv) {
                   "ground and pickers %.2f s\n", cfg.integrator.xpbd.substeps, cfg.integrator.xpbd.iterations,
                   st.spring_seconds, st.self_contact_seconds, st.shape_contact_seconds);
     const ProjectionTotals& pt = env.projection_totals();
-    std::printf("contact projection (%s): %ld of %ld projected states corrected; corrections: crossings %ld, proximity %ld, floor %ld; "
+    std::printf("contact projection (%s): %ld of %ld projected states corrected; corrections: crossings %ld, proximity %ld, floor %ld, crease %ld; "
                 "held particles kept above the floor in %ld frames\n",
-                cfg.projection.enabled ? "on" : "off", pt.corrected, pt.calls, pt.crossings, pt.proximity, pt.floor,
+                cfg.projection.enabled ? "on" : "off", pt.corrected, pt.calls, pt.crossings, pt.proximity, pt.floor, pt.crease,
                 pt.held_floor_clamps);
     if (check)
       std::printf("geometry after every step: self-intersecting steps %ld in %ld of %d episodes (most in one step %ld), "
