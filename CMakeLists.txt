@@ -29,6 +29,11 @@ endif()
 if(LOOM_SANITIZE)
   target_compile_options(loom_warnings INTERFACE -fsanitize=address,undefined -fno-omit-frame-pointer)
   target_link_options(loom_warnings INTERFACE -fsanitize=address,undefined)
+  # every executable gets the default options (halt on the first report, the suppressions)
+  set(LOOM_UBSAN_SUPPRESSIONS ${PROJECT_SOURCE_DIR}/cmake/sanitizers/ubsan.supp)
+  configure_file(cmake/sanitizers/sanitizer_options.cpp.in ${PROJECT_BINARY_DIR}/sanitizer_options.cpp @ONLY)
+  target_sources(loom_warnings INTERFACE
+                 $<$<STREQUAL:$<TARGET_PROPERTY:TYPE>,EXECUTABLE>:${PROJECT_BINARY_DIR}/sanitizer_options.cpp>)
 endif()
 
 include(cmake/Dependencies.cmake)
