@@ -42,7 +42,11 @@ target_compile_definitions(ops_vision_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SO
 loom_add_test(models_vision_test SOURCES models/resnet18_gn_test.cpp LIBS loom_models loom_runtime nlohmann_json::nlohmann_json)
 target_compile_definitions(models_vision_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(ops_gemm_test SOURCES ops/gemm_test.cpp LIBS loom_ops)
-loom_add_test(models_alloc_test SOURCES models/alloc_test.cpp LIBS loom_models loom_runtime)
+# The allocation counter replaces malloc for its binary, as AddressSanitizer's allocator does: the
+# two cannot share one (it segfaults at start), so the sanitizer build leaves it out.
+if(NOT LOOM_SANITIZE)
+  loom_add_test(models_alloc_test SOURCES models/alloc_test.cpp LIBS loom_models loom_runtime)
+endif()
 loom_add_test(tools_forward_profile_test SOURCES tools/forward_profile_test.cpp LIBS loom_graph)
 target_compile_definitions(tools_forward_profile_test PRIVATE LOOM_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden")
 loom_add_test(models_test SOURCES models/cond_unet1d_test.cpp LIBS loom_models)

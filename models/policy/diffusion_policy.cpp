@@ -1,6 +1,8 @@
 #include "models/policy/diffusion_policy.h"
 
 #include <algorithm>
+#include <cstdint>
+#include <limits>
 #include <utility>
 
 #include "common/error.h"
@@ -11,9 +13,13 @@
 namespace loom::models {
 
 int PolicyConfig::global_cond_dim() const {
-  if (regime == "image") return n_obs_steps * (image.feature_dim + agent_dim);
-  if (regime == "privileged") return n_obs_steps * static_cast<int>(fusion.modalities.size()) * fusion.d_model;
-  return n_obs_steps * obs_dim;
+  // in 64 bits, saturated: the config table derives this before its range checks reject an
+  // absurd width (2 x 2^31-1 overflowed int there)
+  const std::int64_t steps = n_obs_steps;
+  std::int64_t       dim   = steps * obs_dim;
+  if (regime == "image") dim = steps * (std::int64_t{image.feature_dim} + agent_dim);
+  if (regime == "privileged") dim = steps * static_cast<std::int64_t>(fusion.modalities.size()) * fusion.d_model;
+  return static_cast<int>(std::clamp<std::int64_t>(dim, std::numeric_limits<int>::min(), std::numeric_limits<int>::max()));
 }
 
 TransformerForDiffusionConfig PolicyConfig::transformer_model() const {
@@ -28,9 +34,6 @@ namespace {
 template <typename T>
 auto one_of(std::initializer_list<T> allowed) {
   return [v = std::vector<T>(allowed)](const T& x) { return std::find(v.begin(), v.end(), x) != v.end(); };
-}
-auto at_least(int lo) {
-  return [lo](int x) { return x >= lo; };
 }
 // A width, count or size: in [lo, hi] (models/limits.h), with the message text to match.
 auto between(int lo, int hi) {
