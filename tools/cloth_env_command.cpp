@@ -23,6 +23,7 @@
 #include "envs/cloth/cloth_variations.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "envs/video.h"
+#include "tools/actions_csv.h"
 #include "tools/command.h"
 
 namespace loom::tools {
@@ -41,52 +42,11 @@ struct ClothOptions {
   int           video_size = 480;  // px, square
 };
 
-// A CSV cell as a number: the whole cell (spaces around it allowed) parsed by strtod; nullopt
-// when it is not one.
-std::optional<double> parse_number(const std::string& cell) {
-  const auto lo = cell.find_first_not_of(" \t\r"), hi = cell.find_last_not_of(" \t\r");
-  if (lo == std::string::npos) return std::nullopt;
-  const std::string t = cell.substr(lo, hi - lo + 1);
-  char*             end = nullptr;
-  const double      v   = std::strtod(t.c_str(), &end);
-  if (end != t.c_str() + t.size()) return std::nullopt;
-  return v;
-}
-
-// Rows of 8 normalized actions, at most `horizon` of them; line 1 is a header when its first cell
-// is not a number. Every value must be a finite float.
+// Rows of 8 normalized actions, at most `horizon` of them (tools/actions_csv.h).
 std::vector<std::array<float, 8>> read_actions(const std::string& path, int horizon) {
   std::ifstream in(path);
   if (!in) fail("cannot open actions file '{}'", path);
-  std::vector<std::array<float, 8>> rows;
-  std::string                       line;
-  int                               lineno = 0;
-  while (std::getline(in, line)) {
-    ++lineno;
-    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    if (lineno == 1 && !parse_number(line.substr(0, line.find(',')))) continue;  // header
-    std::array<float, 8> a{};
-    std::stringstream    ss(line);
-    std::string          cell;
-    int                  k = 0;
-    while (std::getline(ss, cell, ',')) {
-      if (k >= 8) fail("{} line {}: expected 8 comma-separated actions, got more", path, lineno);
-      const auto v = parse_number(cell);
-      if (!v) fail("{} line {} column {}: '{}' is not a number", path, lineno, k + 1, cell);
-      if (!std::isfinite(*v)) fail("{} line {} column {}: '{}' is not a finite number", path, lineno, k + 1, cell);
-      if (std::abs(*v) > std::numeric_limits<float>::max())
-        fail("{} line {} column {}: '{}' is outside the float range", path, lineno, k + 1, cell);
-      a[static_cast<std::size_t>(k)] = static_cast<float>(*v);
-      ++k;
-    }
-    if (k != 8) fail("{} line {}: expected 8 comma-separated actions, got {}", path, lineno, k);
-    rows.push_back(a);
-  }
-  if (rows.empty()) fail("actions file '{}' has no rows", path);
-  if (static_cast<int>(rows.size()) > horizon)
-    fail("actions file '{}' has {} rows, but an episode has at most {} steps (the config's horizon)", path, rows.size(),
-         horizon);
-  return rows;
+  return read_cloth_actions(in, path, horizon);
 }
 
 // An output path must name a file in an existing directory; checked before the episode runs.

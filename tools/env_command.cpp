@@ -4,7 +4,6 @@
 // the file, line and field, and leaves no output file.
 #include <spdlog/spdlog.h>
 
-#include <charconv>
 #include <fstream>
 #include <memory>
 #include <optional>
@@ -17,6 +16,7 @@
 #include "envs/pusht/numpy_random.h"
 #include "envs/pusht/pusht.h"
 #include "envs/pusht/pusht_reward.h"
+#include "tools/actions_csv.h"
 #include "tools/command.h"
 
 namespace loom::tools {
@@ -38,66 +38,11 @@ struct EnvPushTOptions {
   std::string   out;
 };
 
-std::string_view trim(std::string_view s) {
-  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
-  return s;
-}
-
-std::vector<std::string_view> split_commas(std::string_view line) {
-  std::vector<std::string_view> out;
-  for (std::size_t start = 0;;) {
-    const std::size_t comma = line.find(',', start);
-    out.push_back(trim(line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
-    if (comma == std::string_view::npos) return out;
-    start = comma + 1;
-  }
-}
-
-// A finite double, or nullopt with `why` saying what is wrong.
-std::optional<double> parse_number(std::string_view s, std::string& why) {
-  double v = 0.0;
-  const auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), v);
-  if (s.empty() || ec != std::errc() || end != s.data() + s.size()) {
-    why = fmt::format("'{}' is not a number", s);
-    return std::nullopt;
-  }
-  if (!std::isfinite(v)) {
-    why = fmt::format("'{}' is not finite", s);
-    return std::nullopt;
-  }
-  return v;
-}
-
 // Actions CSV: rows "x,y" (target px); an optional header line "x,y" or "action_x,action_y".
 std::vector<std::array<double, 2>> read_actions(const std::string& path) {
   std::ifstream in(path);
   if (!in) fail("cannot open actions file {}", path);
-  std::vector<std::array<double, 2>> actions;
-  std::string                        line;
-  static constexpr const char*       kNames[2] = {"action_x", "action_y"};
-  for (int lineno = 1; std::getline(in, line); ++lineno) {
-    const std::string_view t = trim(line);
-    if (t.empty()) continue;
-    if (lineno == 1 && (t == "x,y" || t == "action_x,action_y")) continue;
-    const auto fields = split_commas(t);
-    if (fields.size() != 2)
-      fail("{}: line {}: expected 2 fields (action_x,action_y), got {}", path, lineno, fields.size());
-    std::array<double, 2> a{};
-    for (std::size_t k = 0; k < 2; ++k) {
-      std::string why;
-      const auto  v = parse_number(fields[k], why);
-      if (!v) fail("{}: line {}, field {}: {} (expected a finite target in px)", path, lineno, kNames[k], why);
-      if (std::abs(*v) > PushT::kMaxAbsAction)
-        fail("{}: line {}, field {}: {} is out of range (|target| <= {} px)", path, lineno, kNames[k], *v,
-             PushT::kMaxAbsAction);
-      a[k] = *v;
-    }
-    actions.push_back(a);
-  }
-  if (in.bad()) fail("{}: read error", path);
-  if (actions.empty()) fail("{}: no actions (expected rows of action_x,action_y)", path);
-  return actions;
+  return read_pusht_actions(in, path, PushT::kMaxAbsAction);
 }
 
 PushTState parse_state(const std::string& text) {
@@ -109,7 +54,7 @@ PushTState parse_state(const std::string& text) {
   double v[5];
   for (std::size_t k = 0; k < 5; ++k) {
     std::string why;
-    const auto  x = parse_number(fields[k], why);
+    const auto  x = parse_finite(fields[k], why);
     if (!x) fail("--state: field {}: {} (expected x,y,bx,by,angle)", kNames[k], why);
     if (std::abs(*x) > PushT::kMaxAbsAction)
       fail("--state: field {}: {} is out of range (|value| <= {})", kNames[k], *x, PushT::kMaxAbsAction);
