@@ -12,6 +12,27 @@
 
 namespace loom::runtime {
 
+CheckpointPolicy read_checkpoint_policy(const std::filesystem::path& path, const graph::SafetensorsFile& file) {
+  CheckpointPolicy out;
+  const auto       md = file.metadata.find("config");
+  if (md == file.metadata.end()) fail("{}: not a loom training checkpoint (no 'config' metadata)", path.string());
+  const nlohmann::json config = config::parse(md->second, path.string() + ": checkpoint config");
+  if (!config.is_object() || !config.contains("policy") || !config.contains("normalizer"))
+    fail("{}: checkpoint config lacks 'policy' or 'normalizer'", path.string());
+  out.cfg  = models::PolicyConfig::from_json(config["policy"], path.string() + ": policy");
+  out.norm = PolicyNormalizers::from_json(config["normalizer"], path.string() + ": normalizer");
+  // one entry per action dimension: 1 or 4 entries for 2-D actions would broadcast unseen
+  if (out.norm.action.scale.size() != static_cast<std::size_t>(out.cfg.action_dim))
+    fail("{}: normalizer 'action' has {} entries, the policy's action_dim is {}", path.string(),
+         out.norm.action.scale.size(), out.cfg.action_dim);
+  if (file.metadata.count("step")) out.step = graph::checkpoint_counter(path.string(), file.metadata, "step");
+  // a run trained with EMA has "ema_updates" metadata and ema.* tensors; one without has neither
+  out.has_ema = file.metadata.count("ema_updates") > 0 ||
+                std::any_of(file.tensors.begin(), file.tensors.end(),
+                            [](const graph::SafeTensor& t) { return t.name.rfind("ema.", 0) == 0; });
+  return out;
+}
+
 struct PolicyRunner::Impl {
   models::PolicyConfig           cfg;
   PolicyNormalizers              norm;
@@ -41,25 +62,12 @@ struct PolicyRunner::Impl {
       : batch(b), par(threads), sched(models::NoiseSchedulerConfig{}) {
     LOOM_CHECK(b >= 1, "policy batch must be >= 1, got {}", b);
     const auto file = graph::read_safetensors(path);
-    const auto md   = file.metadata.find("config");
-    if (md == file.metadata.end()) fail("{}: not a loom training checkpoint (no 'config' metadata)", path.string());
-    const nlohmann::json config = config::parse(md->second, path.string() + ": checkpoint config");
-    if (!config.is_object() || !config.contains("policy") || !config.contains("normalizer"))
-      fail("{}: checkpoint config lacks 'policy' or 'normalizer'", path.string());
-    cfg   = models::PolicyConfig::from_json(config["policy"], path.string() + ": policy");
-    norm  = PolicyNormalizers::from_json(config["normalizer"], path.string() + ": normalizer");
-    // one entry per action dimension: 1 or 4 entries for 2-D actions would broadcast unseen
-    if (norm.action.scale.size() != static_cast<std::size_t>(cfg.action_dim))
-      fail("{}: normalizer 'action' has {} entries, the policy's action_dim is {}", path.string(), norm.action.scale.size(),
-           cfg.action_dim);
-    sched = models::NoiseScheduler(cfg.scheduler);
-    if (file.metadata.count("step")) step = graph::checkpoint_counter(path.string(), file.metadata, "step");
-
-    // a run trained with EMA has "ema_updates" metadata and ema.* tensors; one without has neither
-    const bool has_ema = file.metadata.count("ema_updates") > 0 ||
-                         std::any_of(file.tensors.begin(), file.tensors.end(),
-                                     [](const graph::SafeTensor& t) { return t.name.rfind("ema.", 0) == 0; });
-    const bool with_ema = use_ema && has_ema;
+    CheckpointPolicy meta = read_checkpoint_policy(path, file);
+    cfg                   = std::move(meta.cfg);
+    norm                  = std::move(meta.norm);
+    step                  = meta.step;
+    sched                 = models::NoiseScheduler(cfg.scheduler);
+    const bool with_ema   = use_ema && meta.has_ema;
     auto load = [&](graph::ParamStore& store, graph::Graph& graph) {
       store.init_from(graph, 0);
       for (auto& e : store) {

@@ -11,11 +11,23 @@
 #include <string>
 #include <vector>
 
+#include "graph/safetensors.h"
 #include "models/policy/diffusion_policy.h"
 #include "runtime/data/field_batch.h"
 #include "runtime/data/normalizers.h"
 
 namespace loom::runtime {
+
+// What a training checkpoint's metadata says about its policy, checked before any model is built:
+// the policy config, the normalizers (one action entry per action dimension), the training step,
+// and whether it holds EMA weights. PolicyRunner's first step (and the checkpoint fuzz target's).
+struct CheckpointPolicy {
+  models::PolicyConfig cfg;
+  PolicyNormalizers    norm;
+  std::int64_t         step    = 0;
+  bool                 has_ema = false;
+};
+CheckpointPolicy read_checkpoint_policy(const std::filesystem::path& path, const graph::SafetensorsFile& file);
 
 class PolicyRunner {
  public:
