@@ -26,12 +26,14 @@ void in_range(const char* what, const char* key, std::int64_t v, std::int64_t lo
 
 void reject_unknown(const nlohmann::json& j, std::initializer_list<const char*> known, const char* what) {
   if (!j.is_object()) fail("{} config must be a JSON object, got {}", what, echo(j.dump()));
-  for (const auto& [key, value] : j.items())
+  for (const auto& item : j.items()) {
+    const std::string& key = item.key();  // not a structured binding: clang 14 cannot capture one
     if (std::none_of(known.begin(), known.end(), [&](const char* k) { return key == k; })) {
       std::string names;
       for (const char* k : known) names += (names.empty() ? "" : ", ") + std::string(k);
       fail("{} config: unknown field '{}' (known: {})", what, echo(key), names);
     }
+  }
 }
 
 ZooModel build_cond_unet1d(graph::Graph& g, const nlohmann::json& j, std::int64_t batch) {

@@ -132,7 +132,9 @@ using DotTile = void (*)(std::int64_t k, const float* a, std::int64_t lda, const
 // at run time. GCC 12 warns falsely about the undefined vectors inside its own intrinsics.
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wuninitialized"
+#if !defined(__clang__)  // a GCC-only warning (clang warns about the unknown name)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 template <int MI, int NJ>
 __attribute__((target("avx512f"))) void dot_tile_avx512(std::int64_t k, const float* a, std::int64_t lda,
                                                          const float* b, std::int64_t ldb, float* c, std::int64_t rs,

@@ -271,7 +271,9 @@ void project_run(std::int32_t first, std::int32_t count, std::int32_t offset, fl
                  float alpha_tilde, float* __restrict__ px, float* __restrict__ py, float* __restrict__ pz,
                  const float* __restrict__ w, float* __restrict__ lambda) {
   const float inv_one = 1.0f / (1.0f + alpha_tilde), inv_two = 1.0f / (2.0f + alpha_tilde);
+#if !defined(__clang__)  // GCC's hint; clang takes the __restrict__ pointers alone (and knows no ivdep)
 #pragma GCC ivdep
+#endif
   for (std::int32_t k = 0; k < count; ++k) {
     const std::int32_t i = first + Stride * k, j = i - offset;
     const float       dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];

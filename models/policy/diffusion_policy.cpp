@@ -29,9 +29,6 @@ template <typename T>
 auto one_of(std::initializer_list<T> allowed) {
   return [v = std::vector<T>(allowed)](const T& x) { return std::find(v.begin(), v.end(), x) != v.end(); };
 }
-auto at_least(int lo) {
-  return [lo](int x) { return x >= lo; };
-}
 // A width, count or size: in [lo, hi] (models/limits.h), with the message text to match.
 auto between(int lo, int hi) {
   return [lo, hi](int x) { return x >= lo && x <= hi; };

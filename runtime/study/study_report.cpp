@@ -198,10 +198,11 @@ void write_study_report(const fs::path& out) {
     }
     const fs::path f = plots / fmt::format("demos_{}.dat", regime);
     write_file_atomically(f, dat.str());
-    auto band = [&](int mean_col, int std_col) {
+    const auto& regime_name = regime;  // clang 14 cannot capture a structured binding
+    auto        band        = [&](int mean_col, int std_col) {
       return fmt::format("{} using 1:(${}-${}):(${}+${}) with filledcurves fs transparent solid 0.2 noborder lc {} notitle, "
                          "{} using 1:{} with linespoints lw 2 pt 7 lc {} title '{}'",
-                         quoted(f), mean_col, std_col, mean_col, std_col, color, quoted(f), mean_col, color, regime);
+                         quoted(f), mean_col, std_col, mean_col, std_col, color, quoted(f), mean_col, color, regime_name);
     };
     demo_plot_score += fmt::format("{}{}", demo_plot_score.empty() ? "" : ", \\\n  ", band(2, 3));
     demo_plot_success += fmt::format("{}{}", demo_plot_success.empty() ? "" : ", \\\n  ", band(4, 5));
