@@ -13,6 +13,7 @@ endif()
 option(LOOM_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
 option(LOOM_NATIVE "Optimize for this machine's CPU (-march=native) in Release builds" ON)
 option(LOOM_WARNINGS_AS_ERRORS "Treat compiler warnings as errors" OFF)
+option(LOOM_FUZZ "Build the libFuzzer targets (tests/fuzz/; clang only), everything with ASan + UBSan" OFF)
 
 # Debug is for tests: -Og keeps them debuggable yet fast enough to replay the whole dataset.
 set(CMAKE_CXX_FLAGS_DEBUG "-Og -g")
@@ -31,6 +32,18 @@ if(LOOM_SANITIZE)
   target_link_options(loom_warnings INTERFACE -fsanitize=address,undefined)
 endif()
 
+if(LOOM_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "LOOM_FUZZ needs clang (libFuzzer): use the fuzz preset (cmake --preset fuzz)")
+  endif()
+  # Every library gets the fuzzer's coverage instrumentation and the sanitizers; only the fuzz
+  # targets link libFuzzer itself (tests/fuzz/CMakeLists.txt). UBSan aborts on its first report so
+  # that libFuzzer records it as a crash instead of printing it and going on.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 include(cmake/Dependencies.cmake)
 
 # Dependencies point one way: common <- graph <- ops <- models; common <- envs <- runtime <- tools.
@@ -45,4 +58,7 @@ add_subdirectory(tools)
 include(CTest)
 if(BUILD_TESTING)
   add_subdirectory(tests)
+endif()
+if(LOOM_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()
