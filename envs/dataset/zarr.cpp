@@ -2,6 +2,8 @@
 
 #include <blosc.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cstring>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -14,6 +16,9 @@ namespace loom::envs {
 namespace fs = std::filesystem;
 
 namespace {
+
+constexpr std::size_t   kMaxRank     = 8;
+constexpr std::uint64_t kMaxElements = std::uint64_t{1} << 48;  // as graph::Shape
 
 std::vector<char> read_file(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
@@ -50,15 +55,35 @@ ZarrArray ZarrArray::open(const fs::path& dir) {
   } catch (const nlohmann::json::exception& e) {
     fail("{}: bad field type ({})", meta_path.string(), e.what());
   }
-  if (a.shape_.empty() || a.shape_.size() != a.chunks_.size())
-    fail("{}: 'shape' and 'chunks' must have the same non-zero rank", meta_path.string());
+  if (a.shape_.empty() || a.shape_.size() != a.chunks_.size() || a.shape_.size() > kMaxRank)
+    fail("{}: 'shape' and 'chunks' must have the same rank, 1 to {}", meta_path.string(), kMaxRank);
   for (std::size_t d = 1; d < a.shape_.size(); ++d)
     if (a.chunks_[d] != a.shape_[d])
       fail("{}: chunked along axis {}; only first-axis chunking is supported", meta_path.string(), d);
-  if (a.chunks_[0] <= 0 || a.shape_[0] < 0) fail("{}: bad 'chunks'/'shape'", meta_path.string());
-  if (a.dtype_.size() < 3 || (a.dtype_[0] != '<' && a.dtype_[0] != '|'))
-    fail("{}: field 'dtype' is \"{}\", expected little-endian like \"<f4\"", meta_path.string(), a.dtype_);
-  a.item_size_ = static_cast<std::size_t>(std::stoi(a.dtype_.substr(2)));
+  if (a.chunks_[0] <= 0 || std::any_of(a.shape_.begin(), a.shape_.end(), [](std::int64_t d) { return d < 0; }))
+    fail("{}: bad 'chunks'/'shape' (dimensions must be >= 0, chunk rows >= 1)", meta_path.string());
+  // "<f4", "|u1", ...: a byte order, a kind letter and the item size, one of 1, 2, 4, 8
+  const std::string& dt   = a.dtype_;
+  const int          item = dt.size() == 3 && dt[2] >= '1' && dt[2] <= '8' ? dt[2] - '0' : 0;
+  if (dt.size() != 3 || (dt[0] != '<' && dt[0] != '|') || !std::isalpha(static_cast<unsigned char>(dt[1])) ||
+      (item != 1 && item != 2 && item != 4 && item != 8))
+    fail("{}: field 'dtype' is \"{}\", expected little-endian like \"<f4\"", meta_path.string(), echo(dt));
+  a.item_size_ = static_cast<std::size_t>(item);
+  // Sizes computed from the shape stay within 2^48 elements, and a chunk within what Blosc can
+  // hold (a larger one cannot be a Blosc chunk): checked before anything multiplies or allocates.
+  // The product of the non-zero dimensions bounds every partial product (a zero does not hide the rest).
+  std::uint64_t nonzero = 1, row = 1;
+  for (std::size_t d = 0; d < a.shape_.size(); ++d) {
+    const auto n = static_cast<std::uint64_t>(a.shape_[d]);
+    if (n > 1 && nonzero > kMaxElements / n)
+      fail("{}: 'shape' {} has more than 2^48 elements", meta_path.string(), echo(meta["shape"].dump()));
+    if (n != 0) nonzero *= n;
+    if (d > 0) row *= n;
+  }
+  const auto chunk_rows = static_cast<std::uint64_t>(a.chunks_[0]);
+  if (row * a.item_size_ != 0 && chunk_rows > BLOSC_MAX_BUFFERSIZE / (row * a.item_size_))
+    fail("{}: a chunk of {} rows of {} bytes exceeds Blosc's {} bytes", meta_path.string(), chunk_rows,
+         row * a.item_size_, BLOSC_MAX_BUFFERSIZE);
   return a;
 }
 

@@ -86,5 +86,39 @@ TEST(Zarr, BadMetadataNamesTheField) {
   EXPECT_THROW(ZarrArray::open(dir / "missing"), Error);
 }
 
+// Found by tests/fuzz/zarr_fuzz: "dtype": "<f+" threw std::invalid_argument out of std::stoi (exit 3
+// from `loom import`); the item size, the dimensions and the sizes they multiply to were unchecked.
+TEST(Zarr, MalformedDtypesAndShapesAreErrorsBeforeAnySizeIsComputed) {
+  const auto dir = test::scratch_dir() / "arr";
+  fs::create_directories(dir);
+  auto zarray = [&](const std::string& dtype, const std::string& shape, const std::string& chunks) {
+    std::ofstream(dir / ".zarray") << R"({"zarr_format": 2, "shape": )" << shape << R"(, "chunks": )" << chunks
+                                   << R"(, "dtype": ")" << dtype
+                                   << R"(", "order": "C", "filters": null, "compressor": {"id": "blosc"}})";
+  };
+  auto expect_error = [&](const std::string& needle) {
+    try {
+      ZarrArray::open(dir);
+      ADD_FAILURE() << "no error; expected one mentioning " << needle;
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+    }
+  };
+  for (const char* dtype : {"<f+", "<f99999999999", "<f0", "<f3", "<f-4", "<f", "<f44", "<4f", ">f4"}) {
+    zarray(dtype, "[10, 2]", "[5, 2]");
+    expect_error("'dtype'");
+  }
+  zarray("<f4", "[1099511627776, 1099511627776]", "[1, 1099511627776]");
+  expect_error("2^48");
+  zarray("<f4", "[0, 1099511627776, 1099511627776]", "[1, 1099511627776, 1099511627776]");
+  expect_error("2^48");
+  zarray("<f4", "[4, -2]", "[2, -2]");
+  expect_error("dimensions must be >= 0");
+  zarray("<f4", "[4294967296, 1]", "[4294967296, 1]");
+  expect_error("exceeds Blosc");
+  zarray("<f4", "[10, 2]", "[5, 2]");  // still fine
+  EXPECT_EQ(ZarrArray::open(dir).item_size(), 4u);
+}
+
 }  // namespace
 }  // namespace loom::envs
