@@ -157,6 +157,13 @@ void apply_set(Json& j, const std::string& assignment) {
   }
   // not JSON: a string (e.g. --set policy.sampler=ddim); JSON goes through parse() for its limits
   Json value = Json::accept(text) ? parse(text, "--set " + echo(assignment)) : Json(text);
+  // parse() rejects invalid UTF-8, but a raw string would keep it, and every later dump() of the
+  // config (an error message, a run's config.json) would throw (found by tests/fuzz/config_fuzz)
+  if (value.is_string()) try {
+      (void)value.dump();
+    } catch (const Json::type_error&) {
+      fail("--set {}: the value is not valid UTF-8", echo(assignment));
+    }
   *at = std::move(value);
 }
 

@@ -220,6 +220,18 @@ TEST(Config, SetErrorsNameTheKey) {
   EXPECT_ERROR(config::with_sets(base, {"train.steps"}), "--set train.steps: expected KEY=VALUE");
 }
 
+// Found by tests/fuzz/config_fuzz: a --set value that is not JSON and not UTF-8 was kept as a raw
+// string, and the next dump() of the config threw nlohmann's type_error (exit 3, not a loom error).
+TEST(Config, SetValueThatIsNotUtf8IsAnError) {
+  const auto base = runtime::TrainRunConfig{};
+  EXPECT_ERROR(config::with_sets(base, {"policy.sampler=dd\xffim"}), "--set policy.sampler=dd\xffim: the value is not valid UTF-8");
+  Json j = config::to_json(base);
+  EXPECT_ERROR(config::apply_set(j, "policy.sampler=\xc3"), "the value is not valid UTF-8");
+  Json named = {{"name", "x"}};
+  config::apply_set(named, "name=d\xc3\xa9j\xc3\xa0");  // UTF-8 is fine
+  EXPECT_EQ(named["name"], "d\xc3\xa9j\xc3\xa0");
+}
+
 std::string read_text(const std::string& path) {
   std::ifstream      in(path);
   std::stringstream ss;
