@@ -20,10 +20,18 @@ namespace {
 constexpr std::size_t   kMaxRank     = 8;
 constexpr std::uint64_t kMaxElements = std::uint64_t{1} << 48;  // as graph::Shape
 
+// A directory opens as an ifstream on Linux and then throws std::ios_failure on the first read
+// (found by tests/fuzz/zarr_fuzz): only regular files are read, and a read error is a loom error.
 std::vector<char> read_file(const fs::path& p) {
+  std::error_code ec;
+  if (!fs::is_regular_file(p, ec)) fail("{}: not a regular file (or missing)", p.string());
   std::ifstream in(p, std::ios::binary);
   if (!in) fail("cannot open {}", p.string());
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+  try {
+    return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+  } catch (const std::ios_base::failure& e) {
+    fail("{}: read error ({})", p.string(), e.what());
+  }
 }
 
 }  // namespace

@@ -120,5 +120,24 @@ TEST(Zarr, MalformedDtypesAndShapesAreErrorsBeforeAnySizeIsComputed) {
   EXPECT_EQ(ZarrArray::open(dir).item_size(), 4u);
 }
 
+// Found by tests/fuzz/zarr_fuzz: a .zarray (or a chunk) that is a directory threw std::ios_failure
+// out of the read (exit 3 from `loom import`).
+TEST(Zarr, DirectoriesWhereFilesBelongAreErrors) {
+  const auto dir = test::scratch_dir() / "arr";
+  fs::create_directories(dir / ".zarray");
+  EXPECT_THROW(ZarrArray::open(dir), Error);
+  fs::remove_all(dir);
+  fs::create_directories(dir / "0");
+  std::ofstream(dir / ".zarray") << R"({"zarr_format": 2, "shape": [4], "chunks": [4], "dtype": "<f4",
+      "order": "C", "filters": null, "compressor": {"id": "blosc"}})";
+  const auto a = ZarrArray::open(dir);
+  try {
+    (void)a.read_f32();
+    ADD_FAILURE() << "no error for a chunk that is a directory";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("not a regular file"), std::string::npos) << e.what();
+  }
+}
+
 }  // namespace
 }  // namespace loom::envs
