@@ -57,22 +57,30 @@ fi
 built=$(date +%s)
 
 bin=build/fuzz/tests/fuzz
-# leaks inside HDF5 itself on damaged files are HDF5's (tests/fuzz/lsan.supp says which)
+# Leaks inside HDF5 itself on damaged files are HDF5's (tests/fuzz/lsan.supp says which). malloc
+# returns NULL for an impossible size, as glibc's does without ASan: HDF5 checks it and fails
+# cleanly on a damaged header that declares 7e18 bytes, where ASan would abort first. C++ `new`
+# still reports (a huge allocation of loom's own is a finding), and libFuzzer's malloc limit
+# (-rss_limit_mb) still reports any single malloc over 2 GB.
 export LSAN_OPTIONS="suppressions=$PWD/tests/fuzz/lsan.supp:print_suppressions=0${LSAN_OPTIONS:+:$LSAN_OPTIONS}"
+export ASAN_OPTIONS="allocator_may_return_null=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 seeds=build/fuzz/seeds
 "$bin/loom_fuzz_seeds" "$seeds"
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
 
 # One target: libFuzzer on the grown corpus (new inputs go to the first directory) plus the fresh
-# seeds, its log in DIR/logs/<target>.log.
+# seeds and the committed inputs of past findings (tests/fuzz/regressions/<target>/), its log in
+# DIR/logs/<target>.log.
 run_target() {
   local t=$1
+  local regressions=()
+  [[ -d tests/fuzz/regressions/$t ]] && regressions=("tests/fuzz/regressions/$t")
   mkdir -p "$out/$t" "$out/artifacts/$t" "$out/logs"
   # -timeout: one input taking 10 s is a hang; -rss_limit_mb: 2 GB is far beyond any valid small
   # input (and the loaders check declared sizes before allocating)
   "$bin/${t}_fuzz" -max_total_time="$time_per_target" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
-    -dict="$seeds/$t.dict" -artifact_prefix="$out/artifacts/$t/" "$out/$t" "$seeds/$t" \
+    -dict="$seeds/$t.dict" -artifact_prefix="$out/artifacts/$t/" "$out/$t" "$seeds/$t" "${regressions[@]}" \
     >"$out/logs/$t.log" 2>&1 || true
 }
 
