@@ -36,21 +36,8 @@ done
 
 start=$(date +%s)
 if [[ $build -eq 1 ]]; then
-  # clang and its libFuzzer/sanitizer runtimes, installed as tools/setup.sh installs the rest
-  missing=()
-  for p in clang libclang-rt-14-dev; do
-    status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
-    [[ "$status" == "install ok installed" ]] || missing+=("$p")
-  done
-  if [[ ${#missing[@]} -gt 0 ]]; then
-    echo "fuzz: installing ${missing[*]}"
-    sudo_cmd=()
-    [[ $(id -u) -eq 0 ]] || sudo_cmd=(sudo)
-    export DEBIAN_FRONTEND=noninteractive
-    "${sudo_cmd[@]}" apt-get update -q
-    "${sudo_cmd[@]}" apt-get install -y -q --no-install-recommends "${missing[@]}"
-  fi
-  bash tools/setup.sh
+  # clang and its libFuzzer/sanitizer runtimes besides the project's own packages
+  bash tools/setup.sh clang libclang-rt-14-dev
   cmake --preset fuzz
   cmake --build --preset fuzz
 fi

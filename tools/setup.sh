@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian 12 packages loom needs (build, tests, tools). Idempotent: when every package
 # is already installed it does nothing. Usable by CI and by a new user (as root, or with sudo).
-#   bash tools/setup.sh
+#   bash tools/setup.sh [PACKAGE...]     (extra packages, e.g. tools/fuzz.sh's clang)
 set -euo pipefail
 
 packages=(
@@ -17,6 +17,8 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   # plots of the study
   gnuplot-nox
+  # what the caller needs besides
+  "$@"
 )
 
 missing=()

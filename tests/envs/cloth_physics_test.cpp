@@ -185,15 +185,19 @@ TEST(ClothModel, SelfPairsAreTheBruteForceSet) {
     if (scene == 5) x.setConstant(0.01);
     const double margin = 0.5 * std::max(ph.self_distance, 0.8 * spacing);
     m.build_self_pairs(x, margin);
-    std::vector<std::array<std::int32_t, 2>> got = m.self_pairs(), want;
     const double reach = std::max(ph.self_distance, 0.8 * spacing) + margin;
     const double lim   = 1.5 * std::max(ph.self_distance, 0.8 * spacing) / spacing;
-    for (int p = 0; p < n; ++p)
-      for (int q = p + 1; q < n; ++q) {
-        const int dr = q / dimx - p / dimx, dc = q % dimx - p % dimx;
-        if (dr * dr + dc * dc < lim * lim) continue;
-        if ((x.segment<3>(3 * q) - x.segment<3>(3 * p)).squaredNorm() < reach * reach) want.push_back({p, q});
-      }
+    auto brute_force = [&](double r) {  // non-neighbour pairs nearer than r
+      std::vector<std::array<std::int32_t, 2>> out;
+      for (int p = 0; p < n; ++p)
+        for (int q = p + 1; q < n; ++q) {
+          const int dr = q / dimx - p / dimx, dc = q % dimx - p % dimx;
+          if (dr * dr + dc * dc < lim * lim) continue;
+          if ((x.segment<3>(3 * q) - x.segment<3>(3 * p)).squaredNorm() < r * r) out.push_back({p, q});
+        }
+      return out;
+    };
+    std::vector<std::array<std::int32_t, 2>> got = m.self_pairs(), want = brute_force(reach);
     std::sort(got.begin(), got.end());
     std::printf("scene %d (%dx%d): %zu pairs, brute force %zu\n", scene, dimx, dimy, got.size(), want.size());
     EXPECT_EQ(got, want) << "scene " << scene;
@@ -204,13 +208,8 @@ TEST(ClothModel, SelfPairsAreTheBruteForceSet) {
     // penalty's the same as before
     const double wide = 3.0 * margin, wide_reach = reach - margin + wide;
     m.begin_frame(x, margin, wide);
-    std::vector<std::array<std::int32_t, 2>> narrow = m.self_pairs(), wide_got = m.wide_pairs(), wide_want;
-    for (int p = 0; p < n; ++p)
-      for (int q = p + 1; q < n; ++q) {
-        const int dr = q / dimx - p / dimx, dc = q % dimx - p % dimx;
-        if (dr * dr + dc * dc < lim * lim) continue;
-        if ((x.segment<3>(3 * q) - x.segment<3>(3 * p)).squaredNorm() < wide_reach * wide_reach) wide_want.push_back({p, q});
-      }
+    std::vector<std::array<std::int32_t, 2>> narrow = m.self_pairs(), wide_got = m.wide_pairs();
+    const auto                               wide_want = brute_force(wide_reach);
     std::sort(narrow.begin(), narrow.end());
     std::sort(wide_got.begin(), wide_got.end());
     EXPECT_EQ(narrow, want) << "scene " << scene;
