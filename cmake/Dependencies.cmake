@@ -5,6 +5,7 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)                     # Eigen3::Eigen
 find_package(TBB 2021 REQUIRED COMPONENTS tbb)                  # TBB::tbb
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio)  # opencv_* (no namespace)
 find_package(HDF5 1.10 REQUIRED COMPONENTS C CXX)               # hdf5::hdf5, hdf5::hdf5_cpp (FindHDF5)
+find_package(ZLIB 1.2 REQUIRED)                                 # ZLIB::ZLIB (the dataset reader inflates chunks itself)
 find_package(CLI11 2 REQUIRED CONFIG)                           # CLI11::CLI11
 find_package(nlohmann_json 3.11 REQUIRED CONFIG)                # nlohmann_json::nlohmann_json
 find_package(fmt 9 REQUIRED CONFIG)                             # fmt::fmt

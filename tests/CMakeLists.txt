@@ -29,7 +29,8 @@ loom_add_test(envs_pusht_test SOURCES envs/pusht_random_test.cpp envs/pusht_rewa
               envs/pusht_env_test.cpp envs/pusht_replay_test.cpp LIBS loom_envs loom_runtime)
 loom_add_test(tools_env_command_test SOURCES tools/env_command_test.cpp LIBS loom_envs)
 loom_add_test(envs_dataset_subsets_test SOURCES envs/dataset_subsets_test.cpp LIBS loom_envs loom_dataset)
-loom_add_test(envs_dataset_hdf5_test SOURCES envs/dataset_hdf5_test.cpp LIBS loom_envs loom_dataset hdf5::hdf5)
+loom_add_test(envs_dataset_hdf5_test SOURCES envs/dataset_hdf5_test.cpp LIBS loom_envs loom_dataset hdf5::hdf5 ZLIB::ZLIB)
+target_compile_definitions(envs_dataset_hdf5_test PRIVATE LOOM_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 loom_add_test(envs_dataset_import_test SOURCES envs/dataset_import_test.cpp
               LIBS loom_envs loom_dataset Blosc::blosc nlohmann_json::nlohmann_json)
 loom_add_test(runtime_windows_test SOURCES runtime/windows_test.cpp LIBS loom_runtime loom_envs)

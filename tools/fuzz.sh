@@ -46,11 +46,14 @@ built=$(date +%s)
 bin=build/fuzz/tests/fuzz
 # Leaks inside HDF5 itself on damaged files are HDF5's (tests/fuzz/lsan.supp says which). malloc
 # returns NULL for an impossible size, as glibc's does without ASan: HDF5 checks it and fails
-# cleanly on a damaged header that declares 7e18 bytes, where ASan would abort first. C++ `new`
-# still reports (a huge allocation of loom's own is a finding), and libFuzzer's malloc limit
-# (-rss_limit_mb) still reports any single malloc over 2 GB.
+# cleanly on a damaged header that declares 7e18 bytes, where ASan would abort first. A single
+# malloc over 1 GB returns NULL too: the real build caps the address space of the child that reads
+# HDF5's variable-length data (envs/dataset/hdf5_util.h), which ASan's reserved terabytes rule
+# out, so this is the same cap for the fuzz build. C++ `new` still reports (a huge allocation of
+# loom's own is a finding), and libFuzzer's -rss_limit_mb (2 GB) still reports a process that
+# grows past it.
 export LSAN_OPTIONS="suppressions=$PWD/tests/fuzz/lsan.supp:print_suppressions=0${LSAN_OPTIONS:+:$LSAN_OPTIONS}"
-export ASAN_OPTIONS="allocator_may_return_null=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
+export ASAN_OPTIONS="allocator_may_return_null=1:max_allocation_size_mb=1024${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 seeds=build/fuzz/seeds
 "$bin/loom_fuzz_seeds" "$seeds"
 mkdir -p "$out"

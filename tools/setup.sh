@@ -10,7 +10,7 @@ packages=(
   # libraries (see ../shared/reference/deps.md for the CMake targets)
   libeigen3-dev libtbb-dev libopencv-dev libsundials-dev libsuitesparse-dev libchipmunk-dev
   libhdf5-dev libopenmpi-dev openmpi-bin libcli11-dev nlohmann-json3-dev libspdlog-dev libfmt-dev
-  libblosc-dev
+  libblosc-dev zlib1g-dev
   # GEMM backends (ops/gemm.h): OpenBLAS (OpenMP build), oneDNN and libxsmm for the benchmark
   libopenblas-openmp-dev libdnnl-dev libxsmm-dev
   # tests and benchmarks

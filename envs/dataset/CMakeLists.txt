@@ -7,9 +7,10 @@ add_library(loom_dataset STATIC
   subsets.cpp
   episode.cpp
   hdf5_util.cpp
+  hdf5_chunks.cpp
   hdf5_dataset.cpp
   zarr_import.cpp
 )
 target_link_libraries(loom_dataset
   PUBLIC loom_common
-  PRIVATE Blosc::blosc hdf5::hdf5 nlohmann_json::nlohmann_json loom_warnings)
+  PRIVATE Blosc::blosc ZLIB::ZLIB hdf5::hdf5 nlohmann_json::nlohmann_json loom_warnings)

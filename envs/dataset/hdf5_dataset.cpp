@@ -8,6 +8,7 @@
 
 #include "common/atomic_file.h"
 #include "common/error.h"
+#include "envs/dataset/hdf5_chunks.h"
 #include "envs/dataset/hdf5_util.h"
 #include "envs/dataset/subsets.h"
 
@@ -198,6 +199,7 @@ struct DatasetReader::Impl {
   fs::path                 path;
   std::string              file;
   h5::Handle               fid, data;
+  std::uint64_t            file_bytes = 0;  // bounds any one chunk a damaged index declares
   DatasetInfo              info;
   std::vector<std::string> demos;
 
@@ -268,8 +270,14 @@ struct DatasetReader::Impl {
         fail("{}: {} has shape {}, more than the {} GB an array may hold", file, object, fmt::join(dims, " x "),
              kMaxArrayBytes >> 30);
     // Storage never written (a dataset created with dims but no data) reads as fill values: not a demo.
-    if (bytes > 0 && H5Dget_storage_size(ds) == 0)
+    const hsize_t stored = H5Dget_storage_size(ds);
+    if (bytes > 0 && stored == 0)
       fail("{}: {} has shape {} but no data written (unallocated storage)", file, object, fmt::join(dims, " x "));
+    // Deflate expands at most 1032:1, so a shape beyond that of what is stored is a damaged
+    // header: an error before allocating what it declares.
+    if (bytes / 1100 > stored + (1u << 20))
+      fail("{}: {} has shape {} ({} bytes) but stores only {} bytes (damaged file?)", file, object,
+           fmt::join(dims, " x "), bytes, stored);
     Array a = [&] {
       try {
         return Array::zeros(dtype, std::vector<std::int64_t>(dims.begin(), dims.end()));
@@ -279,8 +287,7 @@ struct DatasetReader::Impl {
       }
     }();
     if (a.size() > 0)
-      h5::check(H5Dread(ds, mem_type(dtype), H5S_ALL, H5S_ALL, H5P_DEFAULT, a.bytes().data()), file,
-                "cannot read " + object + " (corrupt or truncated chunk?)");
+      h5::read_numeric_checked(ds, type, mem_type(dtype), dtype_size(dtype), a.bytes(), file_bytes, file, object);
     return a;
   }
 };
@@ -301,6 +308,7 @@ DatasetReader DatasetReader::open(const fs::path& path) {
   const htri_t is_h5 = H5Fis_hdf5(path.c_str());
   if (is_h5 == 0)
     fail("{}: not an HDF5 file (expected a loom dataset, e.g. from `loom import`)", file);
+  m->file_bytes = fs::file_size(path);
   m->fid = h5::check(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose, file,
                      "cannot open as HDF5 (truncated or corrupt file?)");
   if (!h5::exists(m->fid, "data") || !h5::is_group(m->fid, "data"))

@@ -1,16 +1,33 @@
 #include "envs/dataset/hdf5_util.h"
 
+#include <fcntl.h>
+#include <poll.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
+#include <cerrno>
+#include <cstdint>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <thread>
+#include <string_view>
 
 #include "common/error.h"
+
+#if defined(__SANITIZE_ADDRESS__)
+#define LOOM_ASAN 1
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+#define LOOM_ASAN 1
+#endif
+#endif
+#ifdef LOOM_ASAN
+#include <sanitizer/common_interface_defs.h>
+#endif
 
 namespace loom::envs::h5 {
 
@@ -48,41 +65,156 @@ Handle string_type(bool variable) {
 
 }  // namespace
 
-void probe_in_child(const std::function<void()>& read, const std::string& file, const std::string& what) {
-  double limit_s = 5.0;
-  if (const char* env = std::getenv("LOOM_HDF5_READ_TIMEOUT")) {
-    char*        end = nullptr;
-    const double v   = std::strtod(env, &end);
-    if (end == env || *end != '\0' || !(v > 0 && v <= 3600))
-      fail("LOOM_HDF5_READ_TIMEOUT must be a number of seconds in (0, 3600], got '{}'", echo(env));
-    limit_s = v;
+namespace {
+
+double env_limit(const char* name, double fallback, double max) {
+  const char* env = std::getenv(name);
+  if (env == nullptr) return fallback;
+  char*        end = nullptr;
+  const double v   = std::strtod(env, &end);
+  if (end == env || *end != '\0' || !(v > 0 && v <= max)) fail("{} must be a number in (0, {}], got '{}'", name, max, echo(env));
+  return v;
+}
+
+#ifdef LOOM_ASAN
+constexpr bool kAddressSanitizer = true;
+#else
+constexpr bool kAddressSanitizer = false;
+#endif
+
+// The child's exit code when a sanitizer stopped it: a fault inside libhdf5 on a damaged file,
+// the outcome the child exists to contain (the parent reports it as a crash).
+constexpr int kSanitizerExit = 86;
+
+// The child's message to the parent: 'o' + count + (length + bytes)..., or 'e' + the error text.
+void put_u64(std::string& out, std::uint64_t v) { out.append(reinterpret_cast<const char*>(&v), sizeof v); }
+bool get_u64(std::string_view& in, std::uint64_t& v) {
+  if (in.size() < sizeof v) return false;
+  std::memcpy(&v, in.data(), sizeof v);
+  in.remove_prefix(sizeof v);
+  return true;
+}
+void write_all(int fd, std::string_view bytes) {
+  while (!bytes.empty()) {
+    const ssize_t n = ::write(fd, bytes.data(), bytes.size());
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) return;
+    bytes.remove_prefix(static_cast<std::size_t>(n));
   }
+}
+
+[[noreturn]] void child_main(const std::function<std::vector<std::string>()>& read, int fd) {
+#ifdef LOOM_ASAN
+  // A sanitizer report here is libhdf5 faulting on a damaged file inside the sandbox, what a
+  // real build's child dies of by a signal: no report, no fuzzer crash dump, just the exit code.
+  if (const int null = ::open("/dev/null", O_WRONLY); null >= 0)
+    __sanitizer_set_report_fd(reinterpret_cast<void*>(static_cast<std::intptr_t>(null)));
+  __sanitizer_set_death_callback(+[] { ::_exit(kSanitizerExit); });
+#endif
+  if (!kAddressSanitizer) {  // ASan reserves terabytes of address space: no cap there
+    const double cap_mb = env_limit("LOOM_HDF5_READ_MEMORY_MB", 1024, 1 << 20);
+    long         pages  = 0;
+    if (std::FILE* f = std::fopen("/proc/self/statm", "r")) {
+      if (std::fscanf(f, "%ld", &pages) != 1) pages = 0;
+      std::fclose(f);
+    }
+    if (pages > 0) {
+      const rlim_t  size = static_cast<rlim_t>(pages) * static_cast<rlim_t>(::sysconf(_SC_PAGESIZE));
+      const rlimit  cap{size + static_cast<rlim_t>(cap_mb * 1048576.0), RLIM_INFINITY};
+      ::setrlimit(RLIMIT_AS, &cap);
+    }
+  }
+  std::string msg;
+  try {
+    const std::vector<std::string> strings = read();
+    msg = "o";
+    put_u64(msg, strings.size());
+    for (const auto& s : strings) {
+      put_u64(msg, s.size());
+      msg += s;
+    }
+  } catch (const std::bad_alloc&) {
+    msg = "e";
+    msg += "out of memory (a damaged length?)";
+  } catch (const std::exception& e) {
+    msg = "e";
+    msg += e.what();
+  } catch (...) {
+    msg = "e";
+    msg += "unknown error";
+  }
+  write_all(fd, msg);
+  ::_exit(0);  // no atexit handlers, no HDF5 shutdown: the parent owns the library's state
+}
+
+}  // namespace
+
+std::vector<std::string> read_in_child(const std::function<std::vector<std::string>()>& read, const std::string& file,
+                                       const std::string& what) {
+  const double limit_s = env_limit("LOOM_HDF5_READ_TIMEOUT", 5.0, 3600);
+  int          fds[2];
+  if (::pipe(fds) != 0) return read();  // no pipe or no fork: read unguarded
   const pid_t child = ::fork();
-  if (child < 0) return;  // cannot fork: read unguarded, as before
+  if (child < 0) {
+    ::close(fds[0]);
+    ::close(fds[1]);
+    return read();
+  }
   if (child == 0) {
-    int code = 0;
-    try {
-      read();
-    } catch (...) {
-      code = 1;  // a clean error: the parent's own read reports it
-    }
-    ::_exit(code);  // no atexit handlers, no HDF5 shutdown: the parent owns the library's state
+    ::close(fds[0]);
+    child_main(read, fds[1]);
   }
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(limit_s);
-  int        status   = 0;
-  auto       wait_ms  = std::chrono::microseconds(200);
-  while (::waitpid(child, &status, WNOHANG) == 0) {
-    if (std::chrono::steady_clock::now() > deadline) {
-      ::kill(child, SIGKILL);
-      ::waitpid(child, &status, 0);
-      fail("{}: {}: HDF5 did not finish within {} s (a damaged file; LOOM_HDF5_READ_TIMEOUT sets the limit)", file,
-           what, limit_s);
+  ::close(fds[1]);
+  // Drain the pipe until the child closes it (it exits) or the time is up.
+  const auto  deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(limit_s);
+  std::string msg;
+  bool        timed_out = false;
+  char        buf[65536];
+  for (;;) {
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    if (left.count() <= 0) {
+      timed_out = true;
+      break;
     }
-    std::this_thread::sleep_for(wait_ms);
-    wait_ms = std::min(wait_ms * 2, std::chrono::microseconds(20000));
+    pollfd    p{fds[0], POLLIN, 0};
+    const int r = ::poll(&p, 1, static_cast<int>(std::min<long long>(left.count() + 1, 1000)));
+    if (r < 0 && errno == EINTR) continue;
+    if (r <= 0) continue;
+    const ssize_t n = ::read(fds[0], buf, sizeof buf);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) break;  // EOF: the child is done
+    msg.append(buf, static_cast<std::size_t>(n));
   }
+  ::close(fds[0]);
+  int status = 0;
+  if (timed_out) ::kill(child, SIGKILL);
+  while (::waitpid(child, &status, 0) < 0 && errno == EINTR) {}
+  if (timed_out)
+    fail("{}: {}: HDF5 did not finish within {} s (a damaged file; LOOM_HDF5_READ_TIMEOUT sets the limit)", file, what,
+         limit_s);
   if (WIFSIGNALED(status))
     fail("{}: {}: HDF5 crashed reading it (signal {}): a damaged file", file, what, WTERMSIG(status));
+  if (WIFEXITED(status) && WEXITSTATUS(status) == kSanitizerExit)
+    fail("{}: {}: HDF5 crashed reading it (stopped by the sanitizer): a damaged file", file, what);
+  std::string_view in(msg);
+  if (!in.empty() && in.front() == 'e') throw Error(std::string(in.substr(1)));
+  std::vector<std::string> out;
+  std::uint64_t            count = 0;
+  bool                     ok    = !in.empty() && in.front() == 'o';
+  if (ok) in.remove_prefix(1);
+  ok = ok && get_u64(in, count) && count <= in.size() / sizeof(std::uint64_t);
+  for (std::uint64_t i = 0; ok && i < count; ++i) {
+    std::uint64_t len = 0;
+    ok = get_u64(in, len) && len <= in.size();
+    if (ok) {
+      out.emplace_back(in.substr(0, len));
+      in.remove_prefix(len);
+    }
+  }
+  if (!ok || !in.empty())
+    fail("{}: {}: the read stopped without a result (exit status {}; out of memory? a damaged file)", file, what,
+         WIFEXITED(status) ? WEXITSTATUS(status) : -1);
+  return out;
 }
 
 void quiet() {
@@ -225,12 +357,16 @@ std::string read_attr_str(hid_t obj, const std::string& object, const std::strin
   if (H5Tis_variable_str(type) > 0) {
     Handle mem = string_type(true);
     H5Tset_cset(mem, H5Tget_cset(type));  // HDF5 does not convert between ASCII and UTF-8
-    char* p = nullptr;
-    probe_in_child([&] { check(H5Aread(attr, mem, &p), file, what); }, file, what);
-    check(H5Aread(attr, mem, &p), file, what);
-    std::string s = p != nullptr ? p : "";
-    H5free_memory(p);
-    return s;
+    return read_in_child(
+               [&] {
+                 char* p = nullptr;
+                 check(H5Aread(attr, mem, &p), file, what);
+                 std::string s = p != nullptr ? p : "";
+                 H5free_memory(p);
+                 return std::vector<std::string>{std::move(s)};
+               },
+               file, what)
+        .front();
   }
   // Fixed-length: read with the file's own type (converting NULLPAD to a NULLTERM type of the
   // same width would drop the last character).
@@ -273,20 +409,28 @@ std::vector<std::string> read_strings(hid_t loc, const std::string& path, const 
   const auto               n = static_cast<std::size_t>(H5Sget_simple_extent_npoints(space));
   std::vector<std::string> out;
   if (n == 0) return out;
+  // What the shape declares against what the file stores (deflate expands at most 1032:1; a
+  // variable-length element is 16 bytes on disk): a damaged header is an error, not a 6 TB buffer.
+  const std::size_t width  = H5Tis_variable_str(type) > 0 ? 16 : H5Tget_size(type);
+  const hsize_t     stored = H5Dget_storage_size(ds);
+  std::size_t       bytes  = 0;
+  if (__builtin_mul_overflow(n, std::max<std::size_t>(width, 1), &bytes) || bytes / 1100 > stored + (1u << 20))
+    fail("{}: {} declares {} strings of {} bytes but stores {} bytes (damaged file?)", file, path, n, width, stored);
   if (H5Tis_variable_str(type) > 0) {
     Handle mem = string_type(true);
     H5Tset_cset(mem, H5Tget_cset(type));
-    std::vector<char*> ptrs(n, nullptr);
-    probe_in_child([&] { check(H5Dread(ds, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), file, "cannot read " + path); },
-                   file, "reading " + path);
-    check(H5Dread(ds, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), file,
-          "cannot read " + path);
-    for (char* p : ptrs) out.emplace_back(p != nullptr ? p : "");
-    H5Dvlen_reclaim(mem, space, H5P_DEFAULT, ptrs.data());
-    return out;
+    return read_in_child(
+        [&] {
+          std::vector<char*> ptrs(n, nullptr);
+          check(H5Dread(ds, mem, H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), file, "cannot read " + path);
+          std::vector<std::string> strings;
+          for (char* p : ptrs) strings.emplace_back(p != nullptr ? p : "");
+          H5Dvlen_reclaim(mem, space, H5P_DEFAULT, ptrs.data());
+          return strings;
+        },
+        file, "reading " + path);
   }
-  const std::size_t width = H5Tget_size(type);
-  std::string       buffer(n * width, '\0');
+  std::string buffer(n * width, '\0');
   check(H5Dread(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, buffer.data()), file,
         "cannot read " + path);
   for (std::size_t i = 0; i < n; ++i) {

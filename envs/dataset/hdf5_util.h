@@ -68,13 +68,16 @@ std::vector<std::string> link_names(hid_t group, const std::string& file, const 
 bool is_group(hid_t loc, const std::string& name);
 bool is_dataset(hid_t loc, const std::string& name);
 
-// Runs `read` first in a forked child process under a time limit (LOOM_HDF5_READ_TIMEOUT seconds,
-// default 5): on some damaged files libhdf5 loops forever or crashes (a zeroed global heap sends
-// its variable-length string reads into an endless loop), which only a separate process can be
-// timed out of and survive. If the child hangs or crashes, throws "<file>: <what>: ..."; if it
-// finishes (or fails cleanly), returns and the caller reads for real. Used before every read of
-// variable-length data, the part of a file libhdf5 cannot be trusted with.
-void probe_in_child(const std::function<void()>& read, const std::string& file, const std::string& what);
+// Runs `read` in a forked child process and returns its strings: on some damaged files libhdf5
+// loops forever, crashes, or allocates what a damaged length declares (a 4 GB string), which
+// only a separate process can be timed out of, capped and survive. The child runs under a time
+// limit (LOOM_HDF5_READ_TIMEOUT seconds, default 5) and, outside sanitizer builds, an address-space
+// cap (LOOM_HDF5_READ_MEMORY_MB above its size at the fork, default 1024); it sends back the
+// strings or its error, and the parent never repeats the read. Throws "<file>: <what>: ..." if the
+// child hangs, crashes, runs out of memory or fails. Used for every read of variable-length
+// data, the part of a file libhdf5 cannot be trusted with. Without fork, reads in this process.
+std::vector<std::string> read_in_child(const std::function<std::vector<std::string>()>& read, const std::string& file,
+                                       const std::string& what);
 
 // Scalar attributes. `object` names the object in errors ("/data", "/data/demo_3").
 void         write_attr_i64(hid_t obj, const std::string& name, std::int64_t value,

@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 #include <hdf5.h>
+#include <sys/resource.h>
+#include <zlib.h>
 
 #include <chrono>
 #include <cmath>
@@ -14,6 +16,7 @@
 
 #include "common/error.h"
 #include "common/hash.h"
+#include "envs/dataset/hdf5_util.h"
 #include "envs/dataset/subsets.h"
 #include "tests/test_util.h"
 
@@ -391,6 +394,152 @@ TEST(Hdf5Dataset, HugeOrUnwrittenArraysAreErrorsBeforeAllocating) {
   expect_error([&] { r.read_demo("demo_0", {"obs/huge"}); }, {"huge.h5", "/data/demo_0/obs/huge has shape 7 x 1099511627776",
                                                               "more than the 64 GB"});
   expect_error([&] { r.read_demo("demo_0", {"obs/empty"}); }, {"/data/demo_0/obs/empty", "no data written"});
+}
+
+// A dataset under /data/demo_0 (7 rows, like the demo) made by hand with the HDF5 API: `dcpl`
+// sets its layout and filters, `write` fills it.
+template <class Write>
+void add_raw_dataset(const fs::path& path, const char* name, hid_t file_type, std::vector<hsize_t> dims, hid_t dcpl,
+                     Write&& write) {
+  const hid_t f     = H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+  const hid_t space = H5Screate_simple(static_cast<int>(dims.size()), dims.data(), nullptr);
+  const hid_t ds    = H5Dcreate2(f, name, file_type, space, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+  ASSERT_GE(ds, 0) << name;
+  write(ds);
+  H5Dclose(ds);
+  H5Sclose(space);
+  H5Pclose(dcpl);
+  H5Fclose(f);
+}
+hid_t chunked(std::vector<hsize_t> chunk, bool deflate) {
+  const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+  H5Pset_chunk(dcpl, static_cast<int>(chunk.size()), chunk.data());
+  if (deflate) {
+    H5Pset_shuffle(dcpl);
+    H5Pset_deflate(dcpl, 4);
+  }
+  return dcpl;
+}
+
+// issue 29 (fuzzing): HDF5 1.10 copies a chunk by the dataset's chunk size, not by what the chunk
+// holds, so a damaged file (here an unfiltered chunk of 113 bytes where the shape needs 140, as a
+// lost filter message leaves it) made H5Dread read past its buffer. The reader decodes chunks
+// itself and checks each one's size, and that the chunks tile the dataset.
+TEST(Hdf5Dataset, ChunksThatDoNotHoldTheirShapeAreErrorsNotOverreads) {
+  const fs::path path = test::scratch_dir() / "chunks.h5";
+  write_dataset(path, make_dataset());
+  std::vector<std::byte> junk(140, std::byte{0x41});
+  add_raw_dataset(path, "/data/demo_0/obs/short", H5T_IEEE_F32LE, {7, 5}, chunked({7, 5}, false), [&](hid_t ds) {
+    const hsize_t at[2] = {0, 0};
+    ASSERT_GE(H5Dwrite_chunk(ds, H5P_DEFAULT, 0, at, 113, junk.data()), 0);
+  });
+  add_raw_dataset(path, "/data/demo_0/obs/short_deflated", H5T_IEEE_F32LE, {7, 5}, chunked({7, 5}, true), [&](hid_t ds) {
+    std::vector<Bytef> z(256);
+    uLongf             n = z.size();
+    ASSERT_EQ(compress2(z.data(), &n, reinterpret_cast<const Bytef*>(junk.data()), 100, 4), Z_OK);
+    const hsize_t at[2] = {0, 0};
+    ASSERT_GE(H5Dwrite_chunk(ds, H5P_DEFAULT, 0, at, n, z.data()), 0);
+  });
+  add_raw_dataset(path, "/data/demo_0/obs/gap", H5T_IEEE_F32LE, {7, 5}, chunked({4, 5}, false), [&](hid_t ds) {
+    const hsize_t at[2] = {0, 0};
+    ASSERT_GE(H5Dwrite_chunk(ds, H5P_DEFAULT, 0, at, 80, junk.data()), 0);  // the second chunk never written
+  });
+  add_raw_dataset(path, "/data/demo_0/obs/checksummed", H5T_IEEE_F32LE, {7, 5}, [] {
+    const hid_t dcpl = chunked({7, 5}, false);
+    H5Pset_fletcher32(dcpl);
+    return dcpl;
+  }(), [&](hid_t ds) { ASSERT_GE(H5Dwrite(ds, H5T_NATIVE_UINT8, H5S_ALL, H5S_ALL, H5P_DEFAULT, junk.data()), 0); });
+  const auto r = DatasetReader::open(path);
+  expect_error([&] { r.read_demo("demo_0", {"obs/short"}); },
+               {"chunks.h5", "/data/demo_0/obs/short", "holds 113 bytes", "7 x 5 needs 140"});
+  expect_error([&] { r.read_demo("demo_0", {"obs/short_deflated"}); },
+               {"/data/demo_0/obs/short_deflated", "does not inflate to its 140 bytes"});
+  expect_error([&] { r.read_demo("demo_0", {"obs/gap"}); }, {"/data/demo_0/obs/gap", "1 chunks stored", "needs 2"});
+  expect_error([&] { r.read_demo("demo_0", {"obs/checksummed"}); },
+               {"/data/demo_0/obs/checksummed", "HDF5 filter 3", "shuffle and deflate only"});
+  EXPECT_EQ(r.read_demo("demo_0", {"obs/state"}).at("obs/state").f32().size(), 35u);  // the demo's own arrays still read
+}
+
+// The reader's own chunk decoding against HDF5's: partial edge chunks, shuffle + deflate, another
+// byte order, and the compact and contiguous layouts read the values that were written.
+TEST(Hdf5Dataset, EveryLayoutAndByteOrderReadsWhatWasWritten) {
+  const fs::path path = test::scratch_dir() / "layouts.h5";
+  write_dataset(path, make_dataset());
+  std::vector<float> values(7 * 5 * 3);
+  for (std::size_t i = 0; i < values.size(); ++i) values[i] = static_cast<float>(i) * 0.25f - 3.0f;
+  const auto write_values = [&](hid_t ds) {
+    ASSERT_GE(H5Dwrite(ds, H5T_NATIVE_FLOAT, H5S_ALL, H5S_ALL, H5P_DEFAULT, values.data()), 0);
+  };
+  const auto layout = [](H5D_layout_t l) {
+    const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+    H5Pset_layout(dcpl, l);
+    return dcpl;
+  };
+  add_raw_dataset(path, "/data/demo_0/obs/edges", H5T_IEEE_F32BE, {7, 5, 3}, chunked({3, 2, 2}, true), write_values);
+  add_raw_dataset(path, "/data/demo_0/obs/edges_plain", H5T_IEEE_F32LE, {7, 5, 3}, chunked({4, 5, 2}, false), write_values);
+  add_raw_dataset(path, "/data/demo_0/obs/compact", H5T_IEEE_F32LE, {7, 5, 3}, layout(H5D_COMPACT), write_values);
+  add_raw_dataset(path, "/data/demo_0/obs/contiguous", H5T_IEEE_F32BE, {7, 5, 3}, layout(H5D_CONTIGUOUS), write_values);
+  const auto r = DatasetReader::open(path);
+  for (const char* key : {"obs/edges", "obs/edges_plain", "obs/compact", "obs/contiguous"}) {
+    const Episode e   = r.read_demo("demo_0", {key});
+    const auto    got = e.at(key).f32();
+    EXPECT_TRUE(std::equal(got.begin(), got.end(), values.begin(), values.end())) << key;
+  }
+}
+
+// issue 29 (fuzzing): a damaged global heap declaring a 4 GB `source` string made libhdf5 allocate
+// 4 GB inside the read guard's child, and the parent then read it again itself (another 4 GB).
+// The child now runs under an address-space cap and sends its strings or its error back: the
+// error comes from the child, and neither process comes near the declared size.
+TEST(Hdf5Dataset, ADamagedStringLengthIsAnErrorWithoutAllocatingIt) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "ASan reserves terabytes of address space: the child's cap is for real builds only";
+#endif
+  const fs::path path = fs::path(LOOM_SOURCE_DIR) / "tests/fuzz/regressions/hdf5_dataset/vlen_attribute_declares_4gb";
+  ::setenv("LOOM_HDF5_READ_TIMEOUT", "120", 1);  // the cap, not the clock, ends the read
+  expect_error([&] { DatasetReader::open(path); },
+               {"vlen_attribute_declares_4gb", "attribute 'source' of /data", "memory allocation failed"});
+  ::unsetenv("LOOM_HDF5_READ_TIMEOUT");
+  rusage self{}, children{};
+  getrusage(RUSAGE_SELF, &self);
+  getrusage(RUSAGE_CHILDREN, &children);
+  EXPECT_LT(self.ru_maxrss, 1L << 20) << "KB: the parent read the string itself";
+  EXPECT_LT(children.ru_maxrss, 2L << 20) << "KB: the child's read was not capped";
+}
+
+// The guarded read returns what the child read: many strings, one larger than a pipe's buffer.
+TEST(Hdf5Dataset, StringsReadInTheChildArriveWhole) {
+  std::vector<std::string> want = {"", "a", std::string(300000, 'x'), "gr\u00fc\u00df"};
+  const auto got = h5::read_in_child([&] { return want; }, "f.h5", "test");
+  EXPECT_EQ(got, want);
+  expect_error([] { h5::read_in_child([]() -> std::vector<std::string> { fail("f.h5: inner failure"); }, "f.h5", "x"); },
+               {"f.h5: inner failure"});
+}
+
+// issue 29 (fuzzing): a subset whose header declares 2^40 fixed-length names made the reader
+// allocate their bytes (6 TB) before reading; the declared size is checked against what is stored.
+TEST(Hdf5Dataset, ASubsetDeclaringMoreNamesThanItStoresIsAnError) {
+  const fs::path path = test::scratch_dir() / "names.h5";
+  write_dataset(path, make_dataset());
+  {
+    const hid_t   f       = H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT);
+    const hsize_t dims[1] = {hsize_t{1} << 40};
+    const hid_t   space   = H5Screate_simple(1, dims, nullptr);
+    const hid_t   type    = H5Tcopy(H5T_C_S1);
+    H5Tset_size(type, 6);
+    const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+    const hsize_t chunk[1] = {1024};
+    H5Pset_chunk(dcpl, 1, chunk);
+    const hid_t mask = H5Gopen2(f, "/mask", H5P_DEFAULT);  // the dataset has subsets already
+    H5Dclose(H5Dcreate2(mask, "huge", type, space, H5P_DEFAULT, dcpl, H5P_DEFAULT));
+    H5Gclose(mask);
+    H5Pclose(dcpl);
+    H5Tclose(type);
+    H5Sclose(space);
+    H5Fclose(f);
+  }
+  expect_error([&] { DatasetReader::open(path).subset("huge"); },
+               {"names.h5", "mask/huge declares 1099511627776 strings of 6 bytes but stores 0 bytes"});
 }
 
 TEST(Hdf5Dataset, TruncatedFileIsAClearError) {
