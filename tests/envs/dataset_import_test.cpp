@@ -20,6 +20,7 @@
 #include "envs/dataset/zarr.h"
 #include "envs/dataset/zarr_import.h"
 #include "tests/test_util.h"
+#include "tests/zarr_writer.h"
 
 namespace loom::envs {
 namespace {
@@ -30,40 +31,12 @@ fs::path pusht_zarr() {
   return shared_path("data/pusht/pusht_cchi_v7_replay.zarr");
 }
 
-// Writes a Zarr v2 array as Diffusion Policy does (Blosc zstd, bit-shuffle, first-axis chunks,
-// the last chunk padded to full size).
+// Writes a Zarr v2 array as Diffusion Policy does (tests/zarr_writer.h).
 void write_zarr(const fs::path& dir, const std::string& dtype, std::vector<std::int64_t> shape,
                 std::int64_t chunk_rows, const void* data) {
   fs::create_directories(dir);
-  std::vector<std::int64_t> chunks = shape;
-  chunks[0]                        = chunk_rows;
-  const nlohmann::json meta        = {
-             {"chunks", chunks},
-             {"compressor",
-              {{"blocksize", 0}, {"clevel", 5}, {"cname", "zstd"}, {"id", "blosc"}, {"shuffle", 2}}},
-             {"dtype", dtype},
-             {"fill_value", 0},
-             {"filters", nullptr},
-             {"order", "C"},
-             {"shape", shape},
-             {"zarr_format", 2}};
-  std::ofstream(dir / ".zarray") << meta.dump();
-  const std::size_t item = static_cast<std::size_t>(std::stoi(dtype.substr(2)));
-  std::size_t       row  = item;
-  for (std::size_t d = 1; d < shape.size(); ++d) row *= static_cast<std::size_t>(shape[d]);
-  for (std::int64_t c = 0; c * chunk_rows < shape[0]; ++c) {
-    std::vector<char>  block(static_cast<std::size_t>(chunk_rows) * row, 0);
-    const std::int64_t n = std::min(chunk_rows, shape[0] - c * chunk_rows);
-    std::memcpy(block.data(), static_cast<const char*>(data) + c * chunk_rows * row,
-                static_cast<std::size_t>(n) * row);
-    std::vector<char> out(block.size() + BLOSC_MAX_OVERHEAD);
-    const int cbytes = blosc_compress_ctx(5, BLOSC_BITSHUFFLE, item, block.size(), block.data(),
-                                          out.data(), out.size(), "zstd", 0, 1);
-    ASSERT_GT(cbytes, 0);
-    std::string name = std::to_string(c);
-    for (std::size_t d = 1; d < shape.size(); ++d) name += ".0";
-    std::ofstream(dir / name, std::ios::binary).write(out.data(), cbytes);
-  }
+  for (const auto& [name, bytes] : test::zarr_array_files(dtype, std::move(shape), chunk_rows, data))
+    std::ofstream(dir / name, std::ios::binary) << bytes;
 }
 
 // A small replay buffer: 9 steps in episodes [0,3) [3,5) [5,9), chunks of 4 rows.

@@ -25,6 +25,7 @@
 #include "runtime/data/normalizers.h"
 #include "runtime/train/run_config.h"
 #include "tests/fuzz/fuzz_checkpoint_model.h"
+#include "tests/zarr_writer.h"
 
 namespace {
 
@@ -150,33 +151,8 @@ void hdf5_seeds(const fs::path& dir) {
 void add_zarr_array(std::vector<std::pair<std::string, std::string>>& files, const std::string& path,
                     const std::string& dtype, std::vector<std::int64_t> shape, std::int64_t chunk_rows,
                     const void* data, const char* cname) {
-  std::vector<std::int64_t> chunks = shape;
-  chunks[0]                        = chunk_rows;
-  const Json meta = {{"chunks", chunks},
-                     {"compressor", {{"blocksize", 0}, {"clevel", 5}, {"cname", cname}, {"id", "blosc"}, {"shuffle", 2}}},
-                     {"dtype", dtype},
-                     {"fill_value", 0},
-                     {"filters", nullptr},
-                     {"order", "C"},
-                     {"shape", shape},
-                     {"zarr_format", 2}};
-  files.emplace_back(path + "/.zarray", meta.dump());
-  const std::size_t item = static_cast<std::size_t>(std::stoi(dtype.substr(2)));
-  std::size_t       row  = item;
-  for (std::size_t d = 1; d < shape.size(); ++d) row *= static_cast<std::size_t>(shape[d]);
-  for (std::int64_t c = 0; c * chunk_rows < shape[0]; ++c) {
-    std::vector<char>  block(static_cast<std::size_t>(chunk_rows) * row, 0);
-    const std::int64_t n = std::min(chunk_rows, shape[0] - c * chunk_rows);
-    std::memcpy(block.data(), static_cast<const char*>(data) + c * chunk_rows * static_cast<std::int64_t>(row),
-                static_cast<std::size_t>(n) * row);
-    std::vector<char> out(block.size() + BLOSC_MAX_OVERHEAD);
-    const int cbytes = blosc_compress_ctx(5, BLOSC_BITSHUFFLE, item, block.size(), block.data(), out.data(),
-                                          out.size(), cname, 0, 1);
-    if (cbytes <= 0) throw Error(fmt::format("fuzz_seeds: blosc failed on {}", path));
-    std::string name = std::to_string(c);
-    for (std::size_t d = 1; d < shape.size(); ++d) name += ".0";
-    files.emplace_back(path + "/" + name, std::string(out.data(), static_cast<std::size_t>(cbytes)));
-  }
+  for (auto& [name, bytes] : test::zarr_array_files(dtype, std::move(shape), chunk_rows, data, cname))
+    files.emplace_back(path + "/" + name, std::move(bytes));
 }
 
 // The zarr target's archive: path '\0' u32-le length bytes, per file.
