@@ -119,6 +119,7 @@ const config::Table<ProjectionConfig>& config_table(const ProjectionConfig*) {
     t.field("exclude", &C::exclude, "cells: a particle's own neighbourhood, never tested").check(non_negative, ">= 0");
     t.field("iterations", &C::iterations, "correction sweeps per state").check(positive, ">= 1");
     t.field("crease", &C::crease, "x self_distance, least distance within a crease; 0 = off").check(non_negative, ">= 0");
+    t.field("inside", &C::inside, "with CVODE: repair inside every internal step (false: the frame's end, then a restart)");
   });
 }
 

@@ -90,7 +90,7 @@ void ClothFold::build_sim(int dimx, int dimy) {
   model_  = std::make_unique<ClothModel>(dimx, dimy, cfg_.spacing, cfg_.physics);
   integ_  = make_cloth_solver(*model_, cfg_.integrator);
   projector_ = std::make_unique<ContactProjector>(dimx, dimy, model_->self_distance(), cfg_.spacing, cfg_.projection);
-  if (cfg_.projection.enabled && integ_->projects_inside())
+  if (cfg_.projection.enabled && projects_inside())
     integ_->set_projection([this](Eigen::Ref<Eigen::VectorXd> y) { return project_state(y); });
   groups_ = fold_groups(dimx, dimy);
 }
@@ -327,10 +327,11 @@ bool ClothFold::project_state(Eigen::Ref<Eigen::VectorXd> y) {
   return true;
 }
 
-// Stage 5, for a solver without an internal projection hook (arkode_euler): repair the frame's
-// end state and restart (no history to lose for a one-step method).
+// Stage 5, for a solver without an internal projection hook (arkode_euler), or with
+// projection.inside off: repair the frame's end state and restart (a one-step method loses no
+// history; CVODE restarts at order 1).
 void ClothFold::stage_project() {
-  if (!cfg_.projection.enabled || integ_->projects_inside()) return;
+  if (!cfg_.projection.enabled || projects_inside()) return;
   if (project_state(integ_->state())) integ_->restart(integ_->time());
 }
 

@@ -162,6 +162,8 @@ class ClothFold {
   bool stage_check(Failure& why);
   void stage_project();
   bool project_state(Eigen::Ref<Eigen::VectorXd> y);
+  // The repair runs inside the solver's own steps (CVODE's hook, projection.inside).
+  bool projects_inside() const { return cfg_.projection.inside && integ_->projects_inside(); }
   void write_fields(const Slot& out, Failure failure) const;
   void build_sim(int dimx, int dimy);
   void end_episode_failed(Failure why, const Slot& out);

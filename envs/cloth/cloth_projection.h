@@ -48,6 +48,8 @@ struct ProjectionConfig {
   double crease     = 0.5;     // x the model's self_distance: the least distance kept between two
                                // particles of one crease (pairs within `exclude` cells, which the
                                // vertex-triangle test leaves out); 0 = off
+  bool   inside     = true;    // with CVODE: repair every internal step (its projection hook);
+                               // false: repair the frame's end state and restart the solver
 };
 
 // What one projection did.

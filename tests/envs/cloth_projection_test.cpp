@@ -159,10 +159,12 @@ struct PressedFold {
 };
 
 // lifted: the `cpu` preset's picker contact, whose shell stays above the ground; otherwise
-// SoftGym's, reaching 5 mm into it at the picker's lowest height
-PressedFold press_fold(bool projection, bool lifted) {
+// SoftGym's, reaching 5 mm into it at the picker's lowest height. inside: the repair in CVODE's
+// steps (the default); otherwise on each frame's end state, then a restart.
+PressedFold press_fold(bool projection, bool lifted, bool inside = true) {
   ClothFoldConfig cfg    = ClothFoldConfig::cpu();
   cfg.projection.enabled = projection;
+  cfg.projection.inside  = inside;
   if (!lifted) cfg.physics.picker_contact_min_y = 0.0;
   Batch<ClothFold> batch(cfg, 1);
   ClothFold&       env  = batch.env(0);
@@ -199,6 +201,11 @@ TEST(ClothFoldContact, AFoldPressedAndDraggedByAPickerNeitherCrossesNorSinks) {
     EXPECT_EQ(on.self_intersecting_steps, 0);
     EXPECT_GE(on.lowest_particle, -1e-3);
   }
+  const PressedFold after_frames = press_fold(true, true, false);
+  std::printf("pressed fold, projection after each frame: %d self-intersecting steps, lowest particle %.5f m\n",
+              after_frames.self_intersecting_steps, after_frames.lowest_particle);
+  EXPECT_EQ(after_frames.self_intersecting_steps, 0);
+  EXPECT_GE(after_frames.lowest_particle, -1e-3);
   const PressedFold off = press_fold(false, false);
   std::printf("pressed fold, projection off, SoftGym's picker contact: %d self-intersecting steps, lowest particle %.5f m\n",
               off.self_intersecting_steps, off.lowest_particle);
