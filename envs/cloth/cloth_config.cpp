@@ -160,6 +160,8 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("frame_dt", &C::frame_dt, "s per frame").check(positive, "> 0");
     t.field("max_delta", &C::max_delta, "m of picker motion per frame at action 1").check(positive, "> 0");
     t.field("pick_radius", &C::pick_radius, "m").check(positive, "> 0");
+    t.field("max_hold_stretch", &C::max_hold_stretch, "x rest distance the two held particles may be pulled apart; 0 = off")
+        .check([](const C&, double v) { return v == 0.0 || v >= 1.0; }, "0 or >= 1");
     t.field("picker_start_y", &C::picker_start_y, "m, reset height of the pickers");
     t.field("picker_offset", &C::picker_offset, "m, pickers at reset centre +-(0, 0, offset)");
     t.field("bounds_low", &C::bounds_low, "m, picker workspace");

@@ -183,6 +183,27 @@ std::array<Vec3, 2> ClothFold::clamp_to_workspace(std::array<Vec3, 2> p) const {
   return p;
 }
 
+std::array<Vec3, 2> ClothFold::picker_targets(const std::array<Vec3, 2>& delta, double ahead) const {
+  std::array<Vec3, 2> target = clamp_to_workspace({picker_[0] + delta[0], picker_[1] + delta[1]});
+  if (cfg_.max_hold_stretch <= 0.0 || held_[0] < 0 || held_[1] < 0) return target;
+  // Held particles move exactly with their pickers: their separation after the move is the
+  // separation now (the state's, advanced by the `ahead` s the pickers are ahead of it) plus the
+  // pickers' relative motion.
+  const int    dx   = model_->dimx();
+  const auto   grid = [&](std::int32_t p) -> Eigen::Vector2d { return Eigen::Vector2d(static_cast<double>(p % dx), static_cast<double>(p / dx)) * cfg_.spacing; };
+  const double limit = cfg_.max_hold_stretch * (grid(held_[0]) - grid(held_[1])).norm();
+  const auto&  y     = integ_->state();
+  const Vec3   sep   = y.segment<3>(3 * held_[0]) - y.segment<3>(3 * held_[1]) + ahead * (picker_vel_[0] - picker_vel_[1]);
+  const Vec3   dsep  = (target[0] - picker_[0]) - (target[1] - picker_[1]);
+  const double after = (sep + dsep).norm();
+  if (after <= limit || after <= sep.norm()) return target;
+  // the largest s in [0, 1] with |sep + s dsep| <= max(limit, |sep|): both pickers stop there
+  const double L = std::max(limit, sep.norm()), a = dsep.squaredNorm(), b = sep.dot(dsep), c = sep.squaredNorm() - L * L;
+  const double s = std::clamp((-b + std::sqrt(std::max(b * b - a * c, 0.0))) / a, 0.0, 1.0);
+  for (std::size_t u = 0; u < 2; ++u) target[u] = picker_[u] + s * (target[u] - picker_[u]);
+  return target;
+}
+
 // Stage 1 (per frame): release, move (clamped), pick the single nearest free particle within
 // pick_radius of the old picker centre. Returns true if the dynamics changed discontinuously.
 bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array<bool, 2>& pick) {
@@ -191,7 +212,6 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
   for (int i = 0; i < 2; ++i)
     if (!pick[static_cast<std::size_t>(i)]) held_[static_cast<std::size_t>(i)] = -1;
 
-  const std::array<Vec3, 2> target = clamp_to_workspace({picker_[0] + delta[0], picker_[1] + delta[1]});
   const Eigen::VectorXd     x      = positions();
   const std::int64_t        n      = model_->num_particles();
   for (int i = 0; i < 2; ++i) {
@@ -208,8 +228,9 @@ bool ClothFold::stage_pickers(const std::array<Vec3, 2>& delta, const std::array
       }
       held_[u] = best;
     }
-    picker_vel_[u] = (target[u] - picker_[u]) / cfg_.frame_dt;
   }
+  const std::array<Vec3, 2> target = picker_targets(delta, 0.0);  // after picking: it limits what is held
+  for (std::size_t u = 0; u < 2; ++u) picker_vel_[u] = (target[u] - picker_[u]) / cfg_.frame_dt;
 
   // The held particle moves with its picker (kinematic at the picker's velocity, so exactly the
   // picker's displacement). A released one keeps the velocity it was moved with: a state change,
@@ -365,7 +386,7 @@ StepOutcome ClothFold::step(std::span<const float> action, const Slot& out) {
     // CVODE may step on to the next moment a picker's velocity can change: the env-step end, or
     // the next frame if the workspace clamp changes it there
     double t_stop = cfg_.frame_stops ? 0.0 : step_end;
-    const std::array<Vec3, 2> next = clamp_to_workspace({picker_[0] + delta[0], picker_[1] + delta[1]});
+    const std::array<Vec3, 2> next = picker_targets(delta, cfg_.frame_dt);  // the pickers are a frame ahead
     for (std::size_t u = 0; u < 2; ++u)
       if (((next[u] - picker_[u]) / cfg_.frame_dt - picker_vel_[u]).norm() > 1e-9) t_stop = 0.0;  // = this frame's end
     if (!stage_solve(why, t_stop) || !stage_check(why)) {

@@ -47,6 +47,9 @@ struct ClothFoldConfig {
   double frame_dt       = 0.01;     // s per frame (FleX g_dt)
   double max_delta      = 0.01;     // m of picker motion per frame for a normalized action of 1
   double pick_radius    = 0.06125;  // m: threshold 0.005 + picker 0.05 + particle 0.00625
+  double max_hold_stretch = 0.0;    // x rest distance: with both pickers holding, a move that would
+                                    // take the two held particles farther apart than this is cut
+                                    // short (0: off, SoftGym's rule for cloth; it has one for ropes)
   double picker_start_y = 0.1;      // m, reset height of the pickers
   double picker_offset  = 0.1;      // m, pickers at reset centre +-(0, 0, offset)
   std::array<double, 3> bounds_low  = {-0.4, 0.0, -0.4};  // m, picker workspace before re-centring
@@ -169,6 +172,10 @@ class ClothFold {
   void end_episode_failed(Failure why, const Slot& out);
   std::string config_key() const;
   std::array<Eigen::Vector3d, 2> clamp_to_workspace(std::array<Eigen::Vector3d, 2> p) const;
+  // Where the pickers go next for `delta`: clamped to the workspace, then cut short where they
+  // would overstretch what they hold (max_hold_stretch). ahead (s): how far the pickers' positions
+  // are ahead of the integrator's state (0 at a frame's start, frame_dt for the next frame's move).
+  std::array<Eigen::Vector3d, 2> picker_targets(const std::array<Eigen::Vector3d, 2>& delta, double ahead) const;
 
   Config                           cfg_;
   std::unique_ptr<ClothModel>      model_;

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <random>
 
 #include "common/error.h"
@@ -147,6 +148,46 @@ TEST(ClothFold, PicksTheNearestParticleAndCarriesIt) {
   for (int t = 0; t < 3; ++t) e.step(a, s.slot());
   EXPECT_EQ(e.held()[0], -1);
   EXPECT_LT(e.positions()[3 * best + 1], 0.03);
+}
+
+// max_hold_stretch: two pickers holding two particles and pulled apart stop where the particles
+// are that many rest distances apart (random actions tore cloths this way and failed the solver,
+// docs/journal/clothfold_simulator.md); off, SoftGym's rule, they go on.
+double held_stretch_after_pulling_apart(double max_hold_stretch) {
+  ClothFoldConfig cfg  = small_config();
+  cfg.max_hold_stretch = max_hold_stretch;
+  Single          s(cfg);
+  ClothFold&      e    = s.env;
+  const int       dimx = 12, dimy = 12;
+  const double    h    = cfg.spacing;
+  Eigen::VectorXd x0(3 * dimx * dimy);  // flat on the ground, the column-0 edge along z at x = 0
+  for (int r = 0; r < dimy; ++r)
+    for (int c = 0; c < dimx; ++c) x0.segment<3>(3 * (r * dimx + c)) = Eigen::Vector3d(c * h, 0.0046, r * h);
+  e.reset_to(dimx, dimy, x0, s.slot());
+  // both pickers start over the column-0 edge, 0.2 m apart along z: down, pick, lift, then pull
+  // apart along z at full speed for one env step (0.16 m more)
+  const auto act = [&](std::vector<float> a) { return e.step(a, s.slot()); };
+  act({0, -1, 0, -1, 0, -1, 0, -1});
+  for (int t = 0; t < 2; ++t) act({0, 0.5f, 0, 1, 0, 0.5f, 0, 1});
+  EXPECT_GE(e.held()[0], 0);
+  EXPECT_GE(e.held()[1], 0);
+  const auto grid = [&](int p) -> Eigen::Vector2d { return Eigen::Vector2d(p % dimx, p / dimx) * h; };
+  const double rest = (grid(e.held()[0]) - grid(e.held()[1])).norm();
+  const double before = (e.positions().segment<3>(3 * e.held()[0]) - e.positions().segment<3>(3 * e.held()[1])).norm();
+  EXPECT_LT(before, 1.5 * rest) << "the test needs a pair not yet stretched";
+  EXPECT_FALSE(act({0, 0, 1, 1, 0, 0, -1, 1}).failed) << e.last_failure();
+  const Eigen::VectorXd x = e.positions();
+  return (x.segment<3>(3 * e.held()[0]) - x.segment<3>(3 * e.held()[1])).norm() / rest;
+}
+
+TEST(ClothFold, PickersStopWhereTheyWouldOverstretchWhatTheyHold) {
+  const double limited = held_stretch_after_pulling_apart(1.5), free = held_stretch_after_pulling_apart(0.0);
+  std::printf("held particles pulled apart: %.4f rest distances with max_hold_stretch 1.5, %.4f without\n", limited, free);
+  // the pickers stop at 1.5 exactly; a held particle follows its picker through a velocity change
+  // to within half a millimetre (the integrator's history), here 0.2 % of the rest distance
+  EXPECT_LE(limited, 1.51);
+  EXPECT_GT(limited, 1.4);  // cut short, not refused: the pickers went as far as the limit allows
+  EXPECT_GT(free, 1.5);     // the check can fail: without the limit the pair is pulled past it
 }
 
 TEST(ClothFold, NothingIsPickedOutOfReach) {
