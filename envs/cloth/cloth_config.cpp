@@ -175,6 +175,7 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("image_size", &C::image_size, "px; > 0: also write an RGB image").check(non_negative, ">= 0");
     t.field("render", &C::render);
     t.field("eval", &C::eval, "draw variations from the evaluation ids");
+    t.field("variation_by_index", &C::variation_by_index, "reset(seed) starts the seed-th id of its split, not a hashed draw");
   });
 }
 

@@ -107,7 +107,14 @@ void ClothFold::reset(std::uint64_t seed, const Slot& out) {
     const int   tr    = set.train_count();
     const int   lo    = cfg_.eval ? tr : 0;
     const int   count = cfg_.eval ? static_cast<int>(set.items.size()) - tr : tr;
-    variation_id_     = lo + static_cast<int>(splitmix64(seed) % static_cast<std::uint64_t>(count));
+    if (cfg_.variation_by_index) {
+      if (seed >= static_cast<std::uint64_t>(count))
+        fail("ClothFold reset: variation index {} is outside the {} {} ids of the variation set", seed, count,
+             cfg_.eval ? "evaluation" : "training");
+      variation_id_ = lo + static_cast<int>(seed);
+    } else {
+      variation_id_ = lo + static_cast<int>(splitmix64(seed) % static_cast<std::uint64_t>(count));
+    }
     const ClothVariation& v = set.items[static_cast<std::size_t>(variation_id_)];
     reset_to(v.dimx, v.dimy, v.positions, out);
   } else {

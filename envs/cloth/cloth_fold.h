@@ -68,6 +68,9 @@ struct ClothFoldConfig {
   // Cached initial states; null: each reset generates its variation from the reset seed.
   std::shared_ptr<const VariationSet> variations;
   bool eval = false;  // draw from the evaluation ids (last 20%) instead of the training ids
+  // How reset(seed) picks from its split: false, a hashed draw; true, the seed-th id of the split
+  // (seed < the split's size), so a caller chooses the variation (`loom demos`: demo i, id i / 8).
+  bool variation_by_index = false;
 
   static ClothFoldConfig cpu();      // coarse default: same physical sizes, 16..31 per side
   static ClothFoldConfig softgym();  // SoftGym's spacing 0.00625 m, 60..119 per side

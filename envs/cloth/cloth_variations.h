@@ -3,7 +3,8 @@
 // resolution), laid flat at y = 0.005, settled, re-centred and rotated about the vertical by an
 // angle in [-45 deg, 45 deg). Variation i of a set is generated from its own seed derived from
 // (set seed, i), so a set is reproducible from its seed and any prefix of it is the same.
-// Train/eval split as SoftGym: ids [0, 0.8 V) train, [0.8 V, V) evaluation.
+// Train/eval split as SoftGym: ids [0, 0.8 V) train, [0.8 V, V) evaluation, unless the set says
+// otherwise (VariationSet::train: `loom demos` holds only the training ids it uses).
 #pragma once
 
 #include <Eigen/Core>
@@ -28,8 +29,9 @@ struct VariationSet {
   double                      spacing = 0.0;  // m
   std::uint64_t               seed = 0;
   std::vector<ClothVariation> items;
+  int                         train = -1;  // ids [0, train) are training ids; -1: SoftGym's 80 % (not saved)
 
-  int train_count() const { return static_cast<int>(items.size() * 8 / 10); }  // SoftGym's 80%
+  int train_count() const { return train >= 0 ? train : static_cast<int>(items.size() * 8 / 10); }
 };
 
 std::uint64_t   variation_seed(std::uint64_t set_seed, int index);

@@ -185,6 +185,33 @@ std::uint64_t rollout_hash(int threads) {
 
 TEST(ClothFold, SameHashAtOneAndTwoThreads) { EXPECT_EQ(rollout_hash(1), rollout_hash(2)); }
 
+// variation_by_index: reset(k) starts the k-th id of the split (`loom demos`: demo i on id i / 8),
+// and an explicit training count (VariationSet::train) replaces SoftGym's 80 %; an index past the
+// split is an error naming it.
+TEST(ClothFold, VariationByIndexStartsTheSeedthIdOfTheSplit) {
+  ClothFoldConfig cfg = small_config();
+  auto            set = std::make_shared<VariationSet>(generate_variations(cfg, 3, 7));
+  set->train          = 2;
+  cfg.variations      = set;
+  cfg.variation_by_index = true;
+  ClothFoldConfig ev  = cfg;
+  ev.eval             = true;
+  Single tr(cfg), e(ev);
+  for (std::uint64_t k = 0; k < 2; ++k) {
+    tr.env.reset(k, tr.slot());
+    EXPECT_EQ(tr.env.variation_id(), static_cast<int>(k));
+    EXPECT_EQ(tr.env.dimx(), set->items[k].dimx);
+  }
+  e.env.reset(0, e.slot());
+  EXPECT_EQ(e.env.variation_id(), 2);
+  try {
+    tr.env.reset(2, tr.slot());
+    ADD_FAILURE() << "expected an error";
+  } catch (const Error& err) {
+    EXPECT_NE(std::string(err.what()).find("variation index 2 is outside the 2 training ids"), std::string::npos) << err.what();
+  }
+}
+
 TEST(ClothFold, VariationsRoundTripAndSplitTrainFromEval) {
   const ClothFoldConfig cfg = small_config();
   const VariationSet    set = generate_variations(cfg, 5, 42);
