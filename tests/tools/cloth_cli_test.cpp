@@ -115,20 +115,21 @@ TEST(ClothCli, EnvClothfoldMetricFromHdf5Dump) {
   }
 }
 
-// `loom demos`: a small run reread from the file; the same bytes at 1 and 2 threads.
+// `loom demos`: a small run reread from the file; the same bytes at 1 and 2 threads and at 1 and
+// 2 envs (action noise makes the 3 demos of variation 0 three episodes, so both envs step).
 TEST(ClothCli, DemosSameBitsAtOneAndTwoThreads) {
   const auto dir = test::scratch_dir();
-  for (const char* t : {"1", "2"}) {
+  for (const auto& [t, envs] : std::vector<std::pair<std::string, std::string>>{{"1", "2"}, {"2", "2"}, {"2", "1"}}) {
     const auto r = test::run_loom({"--threads", t, "demos", "--task", "clothfold", "--episodes", "3", "--variations", "2",
-                                   "--seed", "5", "--images", "32", "--envs", "2", "--horizon", "3", "--out",
-                                   (dir / (std::string("d") + t + ".h5")).string()});
+                                   "--seed", "5", "--images", "32", "--envs", envs, "--horizon", "3", "--action-noise", "0.1",
+                                   "--out", (dir / ("d" + t + envs + ".h5")).string()});
     ASSERT_EQ(r.exit_code, 0) << r.err;
   }
-  std::ifstream a(dir / "d1.h5", std::ios::binary), b(dir / "d2.h5", std::ios::binary);
-  const std::string sa((std::istreambuf_iterator<char>(a)), {}), sb((std::istreambuf_iterator<char>(b)), {});
+  const std::string sa = test::slurp(dir / "d12.h5"), sb = test::slurp(dir / "d22.h5"), sc = test::slurp(dir / "d21.h5");
   EXPECT_FALSE(sa.empty());
   EXPECT_TRUE(sa == sb) << "demo files differ between 1 and 2 threads";
-  const auto reader = envs::DatasetReader::open(dir / "d1.h5");
+  EXPECT_TRUE(sa == sc) << "demo files differ between 1 and 2 envs";
+  const auto reader = envs::DatasetReader::open(dir / "d12.h5");
   ASSERT_EQ(reader.demos().size(), 3u);
   EXPECT_NE(reader.info().source.find(R"("expert":"gentle")"), std::string::npos) << reader.info().source;
   for (const auto& d : reader.demos()) {
@@ -226,14 +227,19 @@ TEST(ClothCli, DumpToADirectoryFailsBeforeTheEpisodeRuns) {
   EXPECT_NE(m.err.find("does not exist"), std::string::npos) << m.err;
 }
 
-// `loom demos` with its default variation count: D = 8 demos over 2 variations (1 for training).
-TEST(ClothCli, DemosDefaultVariationsLeaveATrainingSplit) {
+// `loom demos` defaults: SoftGym's 1000 variation ids (800 training, 200 evaluation), 32x32
+// images and the privileged fields; D = 8 starts training variation 0 only.
+TEST(ClothCli, DemosDefaultsAreTheStudysSet) {
   const auto dir = test::scratch_dir();
-  const auto r   = test::run_loom({"demos", "--task", "clothfold", "--horizon", "2", "--out", (dir / "d.h5").string()});
+  const auto r   = test::run_loom({"demos", "--task", "clothfold", "--episodes", "8", "--horizon", "2", "--out", (dir / "d.h5").string()});
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const auto reader = envs::DatasetReader::open(dir / "d.h5");
   EXPECT_EQ(reader.demos().size(), 8u);
-  EXPECT_NE(reader.info().env_args.find(R"("variations":2)"), std::string::npos) << reader.info().env_args;
+  const std::string& args = reader.info().env_args;
+  for (const char* s : {R"("variations":1000)", R"("train_ids":[0,800])", R"("eval_ids":[800,1000])", R"("train_ids_used":[0,1])",
+                        R"("image_size":32)", R"("demos_per_variation":8)"})
+    EXPECT_NE(args.find(s), std::string::npos) << s << " in " << args;
+  reader.read_demo("demo_7").at("obs/image").expect(envs::DType::u8, {32, 32, 3}, "obs/image");
 }
 
 // A forced runaway (any motion above 5 cm/s counts) ends the episode at its failed row: the CSV
