@@ -60,6 +60,8 @@ void run_train(const TrainOptions& o) {
   if (!o.subset.empty()) {
     demos = reader.subset(o.subset);
   } else if (o.demos > 0) {
+    if (o.demos > static_cast<std::int64_t>(reader.demos().size()))
+      fail("--demos {}: {} has {} demonstrations", o.demos, o.dataset, reader.demos().size());
     demos = envs::first_n_demos(reader.demos(), o.demos);
   } else {
     demos = reader.demos();

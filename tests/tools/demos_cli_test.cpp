@@ -180,5 +180,16 @@ TEST(DemosCli, BadInputIsAOneLineErrorNamingTheFlag) {
   }
 }
 
+// Training on more demonstrations than a set holds names the flag and the file.
+TEST(DemosCli, TrainingOnMoreDemosThanTheSetNamesTheFile) {
+  const auto dir  = test::scratch_dir();
+  const auto file = make_demos(dir, "d.h5", {"--episodes", "8", "--images", "0", "--particles", "none"});
+  const auto r    = test::run_loom({"train", "--regime", "state", "--dataset", file.string(), "--demos", "16", "--out",
+                                    (dir / "run").string()});
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_NE(r.err.find("--demos 16: " + file.string() + " has 8 demonstrations"), std::string::npos) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+}
+
 }  // namespace
 }  // namespace loom
