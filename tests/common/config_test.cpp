@@ -291,6 +291,7 @@ TEST(Config, ClothPresetsEqualTheFormerCode) {
   // ClothFoldConfig::cpu() was the defaults, softgym() the defaults at SoftGym's spacing.
   ClothRunConfig cpu;
   cpu.env.physics.picker_contact_min_y = 0.06;  // the picker's contact shell kept off the ground (issue 24)
+  cpu.env.max_hold_stretch             = 1.5;   // pickers do not tear what they hold apart (issue 24)
   EXPECT_EQ(config::to_json(load_cloth_config("cpu")), config::to_json(cpu));
   ClothRunConfig softgym;
   softgym.env.resolution = "softgym";
