@@ -179,6 +179,10 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("render", &C::render);
     t.field("eval", &C::eval, "draw variations from the evaluation ids");
     t.field("variation_by_index", &C::variation_by_index, "reset(seed) starts the seed-th id of its split, not a hashed draw");
+    t.field("variation_seed", &C::variation_seed, "seed of the set variation_ids belong to");
+    t.field("variation_ids", &C::variation_ids, "[begin, end): reset generates one of these ids of the set; [0, 0): off")
+        .check([](const C&, const std::array<int, 2>& v) { return (v[0] == 0 && v[1] == 0) || (v[0] >= 0 && v[1] > v[0]); },
+               "[0, 0) or 0 <= begin < end");
   });
 }
 

@@ -72,6 +72,7 @@ ClothFold::ClothFold(const Config& cfg) : cfg_(cfg) {
     const int v = static_cast<int>(cfg.variations->items.size()), tr = cfg.variations->train_count();
     LOOM_CHECK(cfg.eval ? v > tr : tr > 0, "variation set of {} has no {} ids", v, cfg.eval ? "eval" : "train");
   }
+  LOOM_CHECK(!(cfg.variations && cfg.variation_ids[1] > 0), "ClothFold: a variation set and variation_ids exclude each other");
   LOOM_CHECK(cfg.image_size >= 0 && cfg.image_size <= 1024, "ClothFold image_size must be in [0, 1024], got {}",
              cfg.image_size);
   if (cfg.image_size > 0) {
@@ -117,6 +118,15 @@ void ClothFold::reset(std::uint64_t seed, const Slot& out) {
     }
     const ClothVariation& v = set.items[static_cast<std::size_t>(variation_id_)];
     reset_to(v.dimx, v.dimy, v.positions, out);
+  } else if (cfg_.variation_ids[1] > 0) {
+    const auto [lo, hi] = cfg_.variation_ids;
+    const auto count    = static_cast<std::uint64_t>(hi - lo);
+    if (cfg_.variation_by_index && seed >= count)
+      fail("ClothFold reset: variation index {} is outside the {} ids [{}, {})", seed, count, lo, hi);
+    const int id = lo + static_cast<int>(cfg_.variation_by_index ? seed : splitmix64(seed) % count);
+    const ClothVariation v = generate_variation(cfg_, variation_seed(cfg_.variation_seed, id));
+    reset_to(v.dimx, v.dimy, v.positions, out);
+    variation_id_ = id;
   } else {
     const ClothVariation v = generate_variation(cfg_, seed);
     reset_to(v.dimx, v.dimy, v.positions, out);

@@ -74,6 +74,12 @@ struct ClothFoldConfig {
   // How reset(seed) picks from its split: false, a hashed draw; true, the seed-th id of the split
   // (seed < the split's size), so a caller chooses the variation (`loom demos`: demo i, id i / 8).
   bool variation_by_index = false;
+  // Ids of a variation set without its cache (`loom eval`: a dataset's evaluation block): with
+  // variation_ids = [begin, end), reset(seed) starts id begin + hash(seed) % (end - begin) (begin +
+  // seed with variation_by_index), generated at the reset from variation_seed(variation_seed, id):
+  // the cloth `loom demos` makes for that id of the set with this seed. [0, 0): off.
+  std::uint64_t      variation_seed = 0;
+  std::array<int, 2> variation_ids  = {0, 0};
 
   static ClothFoldConfig cpu();      // coarse default: same physical sizes, 16..31 per side
   static ClothFoldConfig softgym();  // SoftGym's spacing 0.00625 m, 60..119 per side
