@@ -8,7 +8,7 @@ target_link_libraries(loom_runtime_core PUBLIC loom_common loom_graph loom_envs 
 add_library(loom_runtime_data STATIC data/field_batch.cpp data/windows.cpp data/obs_feed.cpp data/normalizers.cpp)
 target_link_libraries(loom_runtime_data PUBLIC loom_runtime_core loom_models loom_dataset PRIVATE loom_warnings)
 
-add_library(loom_runtime_task STATIC task/task.cpp task/task_pusht.cpp)
+add_library(loom_runtime_task STATIC task/task.cpp task/task_pusht.cpp task/task_clothfold.cpp)
 target_link_libraries(loom_runtime_task PUBLIC loom_runtime_data PRIVATE loom_warnings)
 
 add_library(loom_runtime_eval STATIC eval/policy_runner.cpp eval/rollout.cpp)

@@ -1,7 +1,11 @@
 // `loom eval`: batched rollout evaluation of a trained policy with its task's protocol (PushT: 50
-// test seeds 100000.., 6 train seeds 0..5, 300 steps, score = max reward, success = coverage > 0.95).
+// test seeds 100000.., 6 train seeds 0..5, 300 steps, score = max reward, success = coverage > 0.95;
+// ClothFold: DMfD's seeds 100, 201, 302, 403, 504 x 20 episodes on the dataset's evaluation
+// variations, 100 steps, score = the final normalized performance, reported as mean, std, median and
+// quartiles). The task and its record (a ClothFold dataset's env and split) come from the checkpoint.
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <map>
@@ -12,6 +16,8 @@
 #include "common/config.h"
 #include "common/presets.h"
 #include "common/error.h"
+#include "graph/safetensors.h"
+#include "runtime/eval/policy_runner.h"
 #include "runtime/eval/rollout.h"
 #include "runtime/task/task.h"
 #include "runtime/threads.h"
@@ -21,10 +27,13 @@ namespace loom::tools {
 
 namespace {
 
-// The evaluation settings `--config FILE` holds (every key optional; defaults: DP's protocol).
+// The evaluation settings `--config FILE` holds (every key optional; defaults: the task's protocol,
+// as protocol_defaults() sets them; the initializers here are PushT's, DP's protocol).
 struct EvalSettings {
   int           test_episodes = 50, train_episodes = 6;
   std::uint64_t test_start = 100000, train_start = 0;
+  std::vector<std::uint64_t> seeds;          // seed groups (ClothFold: DMfD's 5); then test_episodes = seeds x episodes_per_seed
+  int                        episodes_per_seed = 1;
   int           max_steps = 300;
   std::string   sampler;              // "" = the policy's
   int           inference_steps = 0;  // 0 = the policy's
@@ -40,6 +49,8 @@ const config::Table<EvalSettings>& config_table(const EvalSettings*) {
     t.field("test_start", &C::test_start, "first test seed");
     t.field("train_episodes", &C::train_episodes, "train-seed episodes (seeds from train_start)").check(non_negative, ">= 0");
     t.field("train_start", &C::train_start, "first train seed");
+    t.field("seeds", &C::seeds, "seed groups: each runs episodes_per_seed test episodes ([]: test seeds from test_start)");
+    t.field("episodes_per_seed", &C::episodes_per_seed, "test episodes per seed group").check([](int v) { return v >= 1; }, ">= 1");
     t.field("max_steps", &C::max_steps, "env steps per episode").check([](int v) { return v >= 1; }, ">= 1");
     t.field("sampler", &C::sampler, "\"\" (the policy's) | ddpm | ddim")
         .check([](const std::string& v) { return v.empty() || v == "ddpm" || v == "ddim"; }, "\"\", \"ddpm\" or \"ddim\"");
@@ -52,7 +63,7 @@ const config::Table<EvalSettings>& config_table(const EvalSettings*) {
 
 struct EvalOptions {
   std::string              checkpoint;
-  std::string              task = "pusht";
+  std::string              task;  // empty: the checkpoint's
   std::string              config;  // --config FILE: EvalSettings as JSON
   std::vector<std::string> sets;
   EvalSettings             flags;   // the flags' values, used when given (`given`)
@@ -61,9 +72,31 @@ struct EvalOptions {
   bool                     quiet = false;
 };
 
-// --config, then --set, then the flags given.
-EvalSettings resolve_settings(const EvalOptions& o) {
-  EvalSettings s = o.config.empty() ? EvalSettings{} : config::load<EvalSettings>(o.config, {});
+// The task's protocol as settings.
+EvalSettings protocol_defaults(const runtime::EvalProtocol& p) {
+  EvalSettings s;
+  s.test_episodes     = p.test_episodes;
+  s.train_episodes    = p.train_episodes;
+  s.test_start        = p.test_seed0;
+  s.train_start       = p.train_seed0;
+  s.seeds             = p.seed_groups;
+  s.episodes_per_seed = p.episodes_per_group;
+  s.max_steps         = p.max_steps;
+  return s;
+}
+
+// The task's protocol, then --config, then --set, then the flags given. With seed groups the test
+// episodes are seeds x episodes_per_seed (a --test-episodes that disagrees is an error).
+EvalSettings resolve_settings(const EvalOptions& o, const runtime::EvalProtocol& protocol) {
+  const EvalSettings d = protocol_defaults(protocol);
+  EvalSettings s = d;
+  if (!o.config.empty()) {  // the file's keys over the task's defaults (the settings are flat)
+    config::Json j    = config::to_json(d);
+    const auto   file = config::load_json(o.config);
+    if (!file.is_object()) fail("{}: expected a JSON object of evaluation settings", config::source_name(o.config));
+    for (const auto& [k, v] : file.items()) j[k] = v;
+    s = config::from_json<EvalSettings>(j, config::source_name(o.config) + ":");
+  }
   s              = config::with_sets(s, o.sets);
   auto flag      = [&](const char* name, auto& field, const auto& value) {
     if (o.given.at(name)->count() > 0) field = value;
@@ -79,18 +112,33 @@ EvalSettings resolve_settings(const EvalOptions& o) {
   flag("--seed", s.seed, f.seed);
   flag("--videos", s.videos, f.videos);
   flag("--video-size", s.video_size, f.video_size);
+  flag("--seeds", s.seeds, f.seeds);
+  flag("--episodes-per-seed", s.episodes_per_seed, f.episodes_per_seed);
+  if (!s.seeds.empty()) {
+    const int n = static_cast<int>(s.seeds.size()) * s.episodes_per_seed;
+    if (o.given.at("--test-episodes")->count() > 0 && s.test_episodes != n)
+      fail("--test-episodes {}: with seed groups the test episodes are --seeds ({}) x --episodes-per-seed ({}) = {}",
+           s.test_episodes, s.seeds.size(), s.episodes_per_seed, n);
+    s.test_episodes = n;
+  }
   return s;
 }
 
 void run_eval(const EvalOptions& opts) {
-  const EvalSettings o = resolve_settings(opts);
-  const runtime::Task&  task     = runtime::task(opts.task);
+  // The task the checkpoint was trained on, configured as it was (ClothFold: the demos' env and split).
+  const auto meta = runtime::read_checkpoint_policy(opts.checkpoint, graph::read_safetensors(opts.checkpoint));
+  if (!opts.task.empty() && opts.task != meta.task)
+    fail("--task {} but {} was trained on task {}", opts.task, opts.checkpoint, meta.task);
+  const runtime::Task   task     = runtime::task(meta.task, meta.task_record);
+  const EvalSettings    o        = resolve_settings(opts, task.protocol);
   runtime::EvalProtocol protocol = task.protocol;
-  protocol.test_seed0     = o.test_start;
-  protocol.test_episodes  = o.test_episodes;
-  protocol.train_seed0    = o.train_start;
-  protocol.train_episodes = o.train_episodes;
-  protocol.max_steps      = o.max_steps;
+  protocol.test_seed0         = o.test_start;
+  protocol.test_episodes      = o.test_episodes;
+  protocol.train_seed0        = o.train_start;
+  protocol.train_episodes     = o.train_episodes;
+  protocol.seed_groups        = o.seeds;
+  protocol.episodes_per_group = o.episodes_per_seed;
+  protocol.max_steps          = o.max_steps;
   if (!opts.out.empty()) {  // checked before the evaluation runs, not after
     ensure_output_dir(opts.out, "--out");
     remove_stale_temps_in(opts.out);  // eval.json's and the videos' of a killed evaluation
@@ -114,19 +162,33 @@ void run_eval(const EvalOptions& opts) {
   spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", opts.checkpoint, policy.train_step(), n,
                policy.config().sampler, policy.config().num_inference_steps);
   const auto r = runtime::evaluate(task, protocol, policy, cfg);
-  if (!opts.quiet) {  // per episode: seed, split, score, the protocol's tracked maxima, success, steps
-    std::printf("%-8s %-6s %7s", "seed", "split", "score");
-    for (const auto& [field, name] : protocol.episode_max) std::printf(" %9s", field.c_str());
+  if (!opts.quiet) {  // per episode: seed (group seed and episode), split, score, the tracked maxima, success, steps
+    std::printf("%-8s %-6s %7s", r.grouped ? "seed/ep" : "seed", "split", "score");
+    std::vector<int> width;  // each tracked field's column: its name's width, at least 9
+    for (const auto& [field, name] : protocol.episode_max) {
+      width.push_back(std::max(9, static_cast<int>(field.size())));
+      std::printf(" %*s", width.back(), field.c_str());
+    }
     std::printf(" %8s %6s\n", "success", "steps");
     for (const auto& e : r.episodes) {
-      std::printf("%-8llu %-6s %7.3f", static_cast<unsigned long long>(e.seed), e.test ? "test" : "train", e.score);
-      for (const auto& [name, v] : e.maxima) std::printf(" %9.3f", v);
+      const std::string seed = r.grouped && e.test ? fmt::format("{}/{}", e.group_seed, e.group_episode) : std::to_string(e.seed);
+      std::printf("%-8s %-6s %7.3f", seed.c_str(), e.test ? "test" : "train", e.score);
+      for (std::size_t m = 0; m < e.maxima.size(); ++m) std::printf(" %*.3f", width[m], e.maxima[m].second);
       std::printf(" %8s %6d\n", e.failed ? "failed" : e.success ? "yes" : "no", e.steps);
     }
   }
   std::printf("test  mean score %.3f  success %.1f%% (%d episodes)\n", r.test_mean_score, 100 * r.test_success_rate, o.test_episodes);
-  std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.train_episodes);
-  std::printf("failed episodes %d (the env failed numerically; scored up to the failure)\n", r.failed_episodes);
+  if (r.grouped) {
+    const auto& st = r.test_stats;
+    std::printf("test  score mean %.4f  std %.4f  median %.4f  p25 %.4f  p75 %.4f (%d episodes, %zu seeds x %d)\n", st.mean,
+                st.std, st.median, st.p25, st.p75, st.n, o.seeds.size(), o.episodes_per_seed);
+    const auto& ok = r.test_stats_ok;
+    std::printf("test  without failed episodes: mean %.4f  std %.4f  median %.4f (%d episodes)\n", ok.mean, ok.std, ok.median, ok.n);
+  }
+  if (protocol.train_seeds)
+    std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.train_episodes);
+  std::printf("failed episodes %d (the env failed numerically; scored at their last good state, flagged per episode)\n",
+              r.failed_episodes);
   std::printf("evaluation took %.1f s\n", r.seconds);
   if (!opts.out.empty()) {
     std::filesystem::create_directories(opts.out);
@@ -138,7 +200,8 @@ void run_eval(const EvalOptions& opts) {
     j["inference_steps"] = policy.config().num_inference_steps;
     if (o.videos > 0) {
       j["videos"] = nlohmann::json::array();
-      for (int v = 0; v < o.videos; ++v) j["videos"].push_back(fmt::format("videos/test_{}.mp4", protocol.test_seed0 + static_cast<std::uint64_t>(v)));
+      for (const auto& e : r.episodes)
+        if (static_cast<int>(j["videos"].size()) < o.videos) j["videos"].push_back(fmt::format("videos/test_{}.mp4", e.seed));
     }
     write_file_atomically(std::filesystem::path(opts.out) / "eval.json", j.dump(2) + "\n");
   }
@@ -148,7 +211,7 @@ void run_eval(const EvalOptions& opts) {
 
 RunFn add_eval_command(CLI::App& root) {
   auto  opt = std::make_shared<EvalOptions>();
-  auto* cmd = root.add_subcommand("eval", "Evaluate a policy checkpoint in batched rollouts (DP's PushT protocol)");
+  auto* cmd = root.add_subcommand("eval", "Evaluate a policy checkpoint in batched rollouts (its task's protocol)");
   cmd->add_option("--checkpoint", opt->checkpoint, "Training checkpoint (checkpoint.safetensors)")->required()->check(CLI::ExistingFile);
   auto& f   = opt->flags;
   auto  add = [&](const char* name, auto& field, const char* help) {
@@ -156,16 +219,23 @@ RunFn add_eval_command(CLI::App& root) {
     opt->given[name] = o;
     return o;
   };
-  cmd->add_option("--task", opt->task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
+  cmd->add_option("--task", opt->task, "Task (default: the checkpoint's; another one is an error)")
+      ->check(CLI::IsMember(runtime::task_names()));
   cmd->add_option("--config", opt->config, "Evaluation settings: a JSON file with any of the keys the flags below set "
-                  "(test_episodes, test_start, train_episodes, train_start, max_steps, sampler, inference_steps, seed, videos, "
+                  "(test_episodes, test_start, seeds, episodes_per_seed, train_episodes, train_start, max_steps, sampler, inference_steps, seed, videos, "
                   "video_size); flags given override it");
   cmd->add_option("--set", opt->sets, "Override one setting, KEY=VALUE (e.g. max_steps=100); repeatable")->allow_extra_args(false);
-  add("--test-episodes", f.test_episodes, "Test episodes (seeds from --test-start)")->check(CLI::Range(0, 100000))->capture_default_str();
-  add("--test-start", f.test_start, "First test seed")->capture_default_str();
-  add("--train-episodes", f.train_episodes, "Train-seed episodes (seeds from --train-start)")->check(CLI::Range(0, 100000))->capture_default_str();
-  add("--train-start", f.train_start, "First train seed")->capture_default_str();
-  add("--max-steps", f.max_steps, "Env steps per episode")->check(CLI::Range(1, 100000))->capture_default_str();
+  add("--test-episodes", f.test_episodes, "Test episodes (seeds from --test-start; default: the task's, pusht 50)")
+      ->check(CLI::Range(0, 100000));
+  add("--test-start", f.test_start, "First test seed (default: the task's, pusht 100000)");
+  add("--seeds", f.seeds, "Seed groups, each --episodes-per-seed test episodes (comma list; default: the task's, "
+      "clothfold 100,201,302,403,504 as DMfD)")->delimiter(',');
+  add("--episodes-per-seed", f.episodes_per_seed, "Test episodes per seed group (default: the task's, clothfold 20)")
+      ->check(CLI::Range(1, 100000));
+  add("--train-episodes", f.train_episodes, "Train-seed episodes (seeds from --train-start; default: the task's, pusht 6, clothfold 0)")
+      ->check(CLI::Range(0, 100000));
+  add("--train-start", f.train_start, "First train seed (default: the task's, pusht 0)");
+  add("--max-steps", f.max_steps, "Env steps per episode (default: the task's, pusht 300, clothfold 100)")->check(CLI::Range(1, 100000));
   add("--sampler", f.sampler, "Override the sampler")->check(CLI::IsMember({"ddpm", "ddim"}));
   add("--inference-steps", f.inference_steps, "Override the denoising steps")->check(CLI::Range(1, 1000));
   add("--seed", f.seed, "Seed of the sampling noise")->capture_default_str();

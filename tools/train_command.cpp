@@ -39,8 +39,8 @@ struct TrainOptions {
 };
 
 void run_train(const TrainOptions& o) {
-  const runtime::Task& task = runtime::task(o.task);
-  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone, o.sets);
+  const runtime::Task task = runtime::task_for_dataset(o.task, o.dataset);  // ClothFold: the demos' env and split
+  auto [policy, train] = runtime::resolve_train_config(o.config, o.regime, o.backbone, o.sets, task.presets);
   if (policy.regime != o.regime) fail("--regime {} but the config's policy regime is {}", o.regime, policy.regime);
   if (o.seed) train.seed = *o.seed;
   if (o.steps) train.steps = *o.steps;
@@ -88,12 +88,15 @@ void run_train(const TrainOptions& o) {
 RunFn add_train_command(CLI::App& root) {
   auto  opt = std::make_shared<TrainOptions>();
   auto* cmd = root.add_subcommand("train", "Train a diffusion policy on a loom HDF5 dataset");
-  cmd->add_option("--task", opt->task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
+  cmd->add_option("--task", opt->task, "Task (pusht, clothfold); the presets are the task's")
+      ->check(CLI::IsMember(runtime::task_names()))->capture_default_str();
   cmd->add_option("--regime", opt->regime, "Observation regime")->check(CLI::IsMember({"state", "image", "privileged"}))->capture_default_str();
-  cmd->add_option("--backbone", opt->backbone, "Denoiser: unet or transformer (default: the config's; presets: unet)")
+  cmd->add_option("--backbone", opt->backbone,
+                  "Denoiser: unet or transformer (default: the config's; presets: pusht unet, clothfold transformer)")
       ->check(CLI::IsMember({"unet", "transformer"}));
   cmd->add_option("--config", opt->config,
-                  "Preset (cpu, paper: configs/pusht/<regime>_<backbone>_<name>.json; or a full preset name) or a JSON "
+                  "Preset (pusht: cpu, paper: configs/pusht/<regime>_<backbone>_<name>.json; clothfold: cpu, tiny: "
+                  "configs/clothfold/train/...; or a full preset name) or a JSON "
                   "file with 'policy' and 'train'")->capture_default_str();
   cmd->add_option("--set", opt->sets, "Override one config value, KEY.PATH=VALUE (JSON, else a string), e.g. train.steps=3; repeatable")
       ->allow_extra_args(false);

@@ -25,6 +25,11 @@ CheckpointPolicy read_checkpoint_policy(const std::filesystem::path& path, const
   if (out.norm.action.scale.size() != static_cast<std::size_t>(out.cfg.action_dim))
     fail("{}: normalizer 'action' has {} entries, the policy's action_dim is {}", path.string(),
          out.norm.action.scale.size(), out.cfg.action_dim);
+  if (config.contains("task")) {
+    if (!config["task"].is_string()) fail("{}: checkpoint config's 'task' is not a string", path.string());
+    out.task = config["task"].get<std::string>();
+  }
+  if (config.contains("task_record")) out.task_record = config["task_record"];
   if (file.metadata.count("step")) out.step = graph::checkpoint_counter(path.string(), file.metadata, "step");
   // a run trained with EMA has "ema_updates" metadata and ema.* tensors; one without has neither
   out.has_ema = file.metadata.count("ema_updates") > 0 ||
@@ -37,6 +42,8 @@ struct PolicyRunner::Impl {
   models::PolicyConfig           cfg;
   PolicyNormalizers              norm;
   std::int64_t                   step = 0;
+  std::string                    task;
+  nlohmann::json                 task_record;
   int                            batch;
   TbbParallel                    par;
   graph::Graph                   g, g_enc;
@@ -66,6 +73,8 @@ struct PolicyRunner::Impl {
     cfg                   = std::move(meta.cfg);
     norm                  = std::move(meta.norm);
     step                  = meta.step;
+    task                  = meta.task;
+    task_record           = meta.task_record;
     sched                 = models::NoiseScheduler(cfg.scheduler);
     const bool with_ema   = use_ema && meta.has_ema;
     auto load = [&](graph::ParamStore& store, graph::Graph& graph) {
@@ -125,6 +134,8 @@ PolicyRunner::~PolicyRunner() = default;
 const models::PolicyConfig& PolicyRunner::config() const { return impl_->cfg; }
 int                         PolicyRunner::batch() const { return impl_->batch; }
 std::int64_t                PolicyRunner::train_step() const { return impl_->step; }
+const std::string&          PolicyRunner::task_name() const { return impl_->task; }
+const nlohmann::json&       PolicyRunner::task_record() const { return impl_->task_record; }
 const std::vector<std::string>& PolicyRunner::inputs() const { return impl_->feeder->inference_fields(); }
 
 void PolicyRunner::set_sampler(const std::string& sampler, int steps) {

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <span>
 
 #include <string>
@@ -26,6 +27,8 @@ struct CheckpointPolicy {
   PolicyNormalizers    norm;
   std::int64_t         step    = 0;
   bool                 has_ema = false;
+  std::string          task    = "pusht";  // the task it was trained on, and its record (Task::record)
+  nlohmann::json       task_record;
 };
 CheckpointPolicy read_checkpoint_policy(const std::filesystem::path& path, const graph::SafetensorsFile& file);
 
@@ -43,6 +46,8 @@ class PolicyRunner {
   const models::PolicyConfig& config() const;
   int                         batch() const;
   std::int64_t                train_step() const;  // optimizer steps of the checkpoint
+  const std::string&          task_name() const;    // the task it was trained on ("pusht" before tasks were recorded)
+  const nlohmann::json&       task_record() const;  // that task's record (null: its defaults)
 
   // The observation history of the inputs() -> actions [B, Ta, action_dim] in raw units: the
   // predicted steps To-1 .. To-1+Ta-1 of the horizon. `obs` holds each input with B * To rows

@@ -4,25 +4,63 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <memory>
+#include <tuple>
 
 #include "common/error.h"
 #include "envs/video.h"
 
 namespace loom::runtime {
 
+ScoreStats ScoreStats::of(std::vector<double> v) {
+  ScoreStats s;
+  s.n = static_cast<int>(v.size());
+  if (v.empty()) return s;
+  std::sort(v.begin(), v.end());
+  double sum = 0;
+  for (double x : v) sum += x;
+  s.mean = sum / static_cast<double>(v.size());
+  double ss = 0;
+  for (double x : v) ss += (x - s.mean) * (x - s.mean);
+  s.std = std::sqrt(ss / static_cast<double>(v.size()));
+  auto pct = [&](double q) {  // numpy.percentile, linear
+    const double      pos = q / 100.0 * static_cast<double>(v.size() - 1);
+    const std::size_t lo  = static_cast<std::size_t>(std::floor(pos));
+    const std::size_t hi  = std::min(lo + 1, v.size() - 1);
+    return v[lo] + (pos - static_cast<double>(lo)) * (v[hi] - v[lo]);
+  };
+  s.median = pct(50);
+  s.p25    = pct(25);
+  s.p75    = pct(75);
+  return s;
+}
+
+nlohmann::json ScoreStats::to_json() const {
+  return {{"episodes", n}, {"mean", mean}, {"std", std}, {"median", median}, {"p25", p25}, {"p75", p75}};
+}
+
 nlohmann::json EvalResult::to_json() const {
   nlohmann::json eps = nlohmann::json::array();
   for (const auto& e : episodes) {
     nlohmann::json j = {{"seed", e.seed}, {"split", e.test ? "test" : "train"}, {"score", e.score},
                         {"success", e.success}, {"steps", e.steps}};
+    if (grouped && e.test) {
+      j["group_seed"]    = e.group_seed;
+      j["group_episode"] = e.group_episode;
+    }
     if (e.failed) j["failed"] = true;
     for (const auto& [name, v] : e.maxima) j[name] = v;
     eps.push_back(j);
   }
-  return {{"test_mean_score", test_mean_score}, {"test_success_rate", test_success_rate},
-          {"train_mean_score", train_mean_score}, {"train_success_rate", train_success_rate},
-          {"failed_episodes", failed_episodes}, {"seconds", seconds}, {"episodes", eps}};
+  nlohmann::json out = {{"test_mean_score", test_mean_score}, {"test_success_rate", test_success_rate},
+                        {"train_mean_score", train_mean_score}, {"train_success_rate", train_success_rate},
+                        {"failed_episodes", failed_episodes}, {"seconds", seconds}, {"episodes", eps}};
+  if (grouped) {
+    out["test_score"]           = test_stats.to_json();
+    out["test_score_no_failed"] = test_stats_ok.to_json();
+  }
+  return out;
 }
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options) {
@@ -111,6 +149,9 @@ struct Recording {
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const ActionSource& source,
                     const EvalOptions& options) {
+  if (!protocol.train_seeds && protocol.train_episodes > 0)
+    fail("task {} has no train-seed episodes (its evaluation draws only evaluation variations); got {}", task.name,
+         protocol.train_episodes);
   const std::vector<std::uint64_t> seeds = protocol.seeds();
   const int                        n     = static_cast<int>(seeds.size());
   if (n == 0) fail("evaluation needs at least one episode");
@@ -137,6 +178,17 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   FieldBatch history;
   for (std::size_t k = 0; k < hist.size(); ++k) history.set(source.inputs[k], hist[k].view());
 
+  // The scored field (the reward unless the protocol names an env field).
+  std::span<const float> score_field;
+  if (!protocol.score_field.empty()) {
+    const int k = spec.field_index(protocol.score_field);
+    if (k < 0 || spec.fields[static_cast<std::size_t>(k)].elements() != 1 ||
+        spec.fields[static_cast<std::size_t>(k)].dtype != envs::DType::f32)
+      fail("task {}: the protocol scores env field '{}', which is not a scalar float field of the env", task.name,
+           protocol.score_field);
+    score_field = env->buffers().field<float>(k);
+  }
+
   // Per-episode maxima of scalar env fields, from the state after reset on.
   std::vector<std::span<const float>> max_fields;
   for (const auto& [field, name] : protocol.episode_max) {
@@ -154,6 +206,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
     auto& e = r.episodes[i];
     e.seed  = seeds[i];
     e.test  = static_cast<int>(i) < protocol.test_episodes;
+    if (e.test) std::tie(e.group_seed, e.group_episode) = protocol.test_group(static_cast<int>(i));
     for (std::size_t m = 0; m < max_fields.size(); ++m) e.maxima.emplace_back(protocol.episode_max[m].second, max_fields[m][i]);
   }
 
@@ -197,7 +250,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
           for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
             if (done[i]) continue;
             auto&        e = r.episodes[i];
-            const double reward = env->reward()[i];
+            const double reward = score_field.empty() ? env->reward()[i] : score_field[i];
             e.steps = step + 1;
             e.score = protocol.score == EvalProtocol::Score::max_reward ? std::max(e.score, reward) : reward;
             for (std::size_t m = 0; m < max_fields.size(); ++m)
@@ -232,6 +285,15 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   }
   if (nt) { r.test_mean_score = ts / nt; r.test_success_rate = tsucc / nt; }
   if (nr) { r.train_mean_score = rs / nr; r.train_success_rate = rsucc / nr; }
+  r.grouped = !protocol.seed_groups.empty();
+  std::vector<double> all, ok;
+  for (const auto& e : r.episodes) {
+    if (!e.test) continue;
+    all.push_back(e.score);
+    if (!e.failed) ok.push_back(e.score);
+  }
+  r.test_stats    = ScoreStats::of(all);
+  r.test_stats_ok = ScoreStats::of(ok);
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return r;
 }

@@ -37,7 +37,9 @@ struct EvalOptions {
 };
 
 struct EpisodeResult {
-  std::uint64_t seed    = 0;
+  std::uint64_t seed    = 0;      // the env seed
+  std::uint64_t group_seed = 0;   // with the protocol's seed groups: the group's seed and the
+  int           group_episode = 0;  // episode's index in it (reported then)
   bool          test    = true;
   double        score   = 0.0;  // the protocol's score (max or final reward)
   bool          success = false;
@@ -46,11 +48,23 @@ struct EpisodeResult {
   std::vector<std::pair<std::string, double>> maxima;  // the protocol's episode_max fields
 };
 
+// Summary of scores as DMfD reports them: mean, std (population, numpy's default), median and
+// the 25th / 75th percentiles (numpy's linear interpolation).
+struct ScoreStats {
+  int    n = 0;
+  double mean = 0, std = 0, median = 0, p25 = 0, p75 = 0;
+  static ScoreStats of(std::vector<double> scores);
+  nlohmann::json to_json() const;
+};
+
 struct EvalResult {
   std::vector<EpisodeResult> episodes;  // test seeds first, then train seeds
   double test_mean_score = 0, test_success_rate = 0, train_mean_score = 0, train_success_rate = 0;
   int    failed_episodes = 0;  // episodes whose env failed numerically (scored up to the failure)
   double seconds = 0;
+  bool   grouped = false;  // the protocol had seed groups: test_stats and the group columns are reported
+  ScoreStats test_stats;        // every test episode (failed ones scored at their last good state)
+  ScoreStats test_stats_ok;     // the test episodes that did not fail
   nlohmann::json to_json() const;
 };
 

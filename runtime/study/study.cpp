@@ -31,7 +31,7 @@ fs::path study_run_dir(const fs::path& out, const std::string& regime, std::int6
 }
 
 std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
-  const Task& task = runtime::task(cfg.task);
+  const Task task = task_for_dataset(cfg.task, cfg.dataset);
   if (cfg.regimes.empty() || cfg.demos.empty() || cfg.seeds.empty())
     fail("a study needs at least one regime, one demonstration count and one seed");
   const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
@@ -45,7 +45,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   std::vector<StudyRunStatus> status;
   const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
   for (const auto& regime : cfg.regimes) {
-    auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets);
+    auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets, task.presets);
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
     if (cfg.steps) train.steps = *cfg.steps;
     if (cfg.batch) train.batch_size = *cfg.batch;

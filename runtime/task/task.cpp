@@ -4,15 +4,36 @@
 #include <map>
 
 #include "common/error.h"
+#include "envs/batch_env.h"
+#include "envs/dataset/hdf5_dataset.h"
 
 namespace loom::runtime {
 
-Task pusht_task();  // task_pusht.cpp
+Task pusht_task(const nlohmann::json& record);      // task_pusht.cpp
+Task clothfold_task(const nlohmann::json& record);  // task_clothfold.cpp
 
 namespace {
 
+struct TaskEntry {
+  const char* name;
+  Task (*make)(const nlohmann::json& record);
+};
+constexpr TaskEntry kTasks[] = {{"pusht", pusht_task}, {"clothfold", clothfold_task}};
+
+const TaskEntry& entry(const std::string& name) {
+  for (const auto& t : kTasks)
+    if (t.name == name) return t;
+  std::string known;
+  for (const auto& t : kTasks) known += (known.empty() ? "" : ", ") + std::string(t.name);
+  fail("unknown task '{}' (known: {})", name, known);
+}
+
 const std::vector<Task>& registry() {
-  static const std::vector<Task> tasks = {pusht_task()};
+  static const std::vector<Task> tasks = [] {
+    std::vector<Task> v;
+    for (const auto& t : kTasks) v.push_back(t.make(nullptr));
+    return v;
+  }();
   return tasks;
 }
 
@@ -25,9 +46,22 @@ std::int64_t slice_count(const FieldSlice& s, std::int64_t row, const std::strin
 
 }  // namespace
 
+std::pair<std::uint64_t, int> EvalProtocol::test_group(int k) const {
+  if (seed_groups.empty()) return {test_seed0 + static_cast<std::uint64_t>(k), 0};
+  LOOM_CHECK(episodes_per_group >= 1, "evaluation: episodes_per_group must be >= 1, got {}", episodes_per_group);
+  const auto g = static_cast<std::size_t>(k / episodes_per_group);
+  if (g >= seed_groups.size())
+    fail("evaluation: {} test episodes but {} seeds x {} episodes per seed hold {}", test_episodes, seed_groups.size(),
+         episodes_per_group, seed_groups.size() * static_cast<std::size_t>(episodes_per_group));
+  return {seed_groups[g], k % episodes_per_group};
+}
+
 std::vector<std::uint64_t> EvalProtocol::seeds() const {
   std::vector<std::uint64_t> s;
-  for (int i = 0; i < test_episodes; ++i) s.push_back(test_seed0 + static_cast<std::uint64_t>(i));
+  for (int i = 0; i < test_episodes; ++i) {
+    const auto [seed, j] = test_group(i);
+    s.push_back(envs::episode_seed(seed, static_cast<std::uint64_t>(j)));
+  }
   for (int i = 0; i < train_episodes; ++i) s.push_back(train_seed0 + static_cast<std::uint64_t>(i));
   return s;
 }
@@ -45,16 +79,23 @@ bool Task::has_input(const std::string& n) const {
 }
 
 const Task& task(const std::string& name) {
+  entry(name);  // the error listing the tasks
   for (const auto& t : registry())
     if (t.name == name) return t;
-  std::string known;
-  for (const auto& t : registry()) known += (known.empty() ? "" : ", ") + t.name;
-  fail("unknown task '{}' (known: {})", name, known);
+  fail("task {} is not in the registry", name);
+}
+
+Task task(const std::string& name, const nlohmann::json& record) { return entry(name).make(record); }
+
+Task task_for_dataset(const std::string& name, const std::filesystem::path& dataset) {
+  const Task& t = task(name);
+  if (!t.record_of) return t;
+  return task(name, t.record_of(envs::DatasetReader::open(dataset).info(), dataset.string()));
 }
 
 std::vector<std::string> task_names() {
   std::vector<std::string> n;
-  for (const auto& t : registry()) n.push_back(t.name);
+  for (const auto& t : kTasks) n.emplace_back(t.name);
   return n;
 }
 

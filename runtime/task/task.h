@@ -8,11 +8,17 @@
 //   field (20 values) in a rollout.
 // - Env: a factory for a batch of the task's env, enabling the fields the policy reads.
 // - Protocol: the evaluation's seeds, horizon, score and success rule (rollout.h runs it).
+// - Record: what configures the task's env beyond its defaults, read from the demonstrations
+//   (ClothFold: the env config and variation set the demos were made with), recorded in every
+//   run's config ("task_record") so an evaluation of its checkpoint rebuilds the same task.
+// - Presets: where its training presets live and its default backbone.
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
 #include <functional>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <span>
 #include <string>
 #include <vector>
@@ -39,24 +45,46 @@ struct PolicyInput {
 // How an evaluation runs and scores episodes (DP's env runners): the test and train seeds, the
 // step limit, score = the max (or final) reward of an episode, success = the env terminated (task
 // solved) at some step, plus env fields reported per episode (max over the episode).
+//
+// Test seeds: test_seed0, test_seed0 + 1, ... (DP), or with seed_groups (DMfD's five seeds x 20
+// episodes) episode k runs group g = k / episodes_per_group's episode j = k % episodes_per_group on
+// env seed episode_seed(seed_groups[g], j) (envs/batch_env.h: j = 0 is the group seed itself);
+// test_episodes may stop short of the groups' whole (tiny evaluations).
 struct EvalProtocol {
   std::uint64_t test_seed0     = 100000;
   int           test_episodes  = 50;
   std::uint64_t train_seed0    = 0;
   int           train_episodes = 6;
   int           max_steps      = 300;  // env steps per episode
+  std::vector<std::uint64_t> seed_groups;  // empty: test seeds from test_seed0
+  int                        episodes_per_group = 1;
+  bool                       train_seeds = true;  // false: no train-seed episodes (ClothFold: evaluation ids only)
   enum class Score { max_reward, final_reward } score = Score::max_reward;
+  std::string score_field;  // a scalar float env field scored instead of the reward ("": the reward)
   // Per-episode maxima of scalar env fields, reported under a name: {"coverage", "max_coverage"}.
   std::vector<std::pair<std::string, std::string>> episode_max;
 
-  std::vector<std::uint64_t> seeds() const;  // test seeds, then train seeds
+  std::vector<std::uint64_t> seeds() const;  // env seeds: test, then train; an error past the groups
   int                        episodes() const { return test_episodes + train_episodes; }
+  // Test episode k's group seed and index in it (k itself without groups: seed test_seed0 + k, 0).
+  std::pair<std::uint64_t, int> test_group(int k) const;
+};
+
+// Where a task's training presets live: "<group>/<regime>_<backbone>_<size>" under configs/.
+struct TrainPresets {
+  std::string group    = "pusht";
+  std::string backbone = "unet";  // the default when neither --backbone nor a file names one
 };
 
 struct Task {
   std::string              name;
   std::vector<PolicyInput> inputs;
   EvalProtocol             protocol;
+  TrainPresets             presets;
+  nlohmann::json           record;  // what this task was configured with (null: the defaults)
+  // The record a dataset's demonstrations configure (null when the task needs none); an error
+  // naming `file` and the missing entry.
+  std::function<nlohmann::json(const envs::DatasetInfo& info, const std::string& file)> record_of;
   // A batch of `num_envs` envs with `fields` enabled (env field names; rendering is costly, so
   // images only when read), episodes of at most max_steps env steps.
   std::function<std::unique_ptr<BatchedEnv>(int num_envs, const std::vector<std::string>& fields, int max_steps)> make_env;
@@ -73,8 +101,13 @@ struct Task {
   bool               has_input(const std::string& name) const;
 };
 
-// The registered tasks ("pusht"); an error listing them for another name.
+// The registered tasks ("pusht", "clothfold") with their defaults; an error listing them for
+// another name.
 const Task& task(const std::string& name);
+// The task configured by a record (Task::record, a run config's "task_record"); null: the defaults.
+Task task(const std::string& name, const nlohmann::json& record);
+// The task configured by a dataset's demonstrations (Task::record_of).
+Task task_for_dataset(const std::string& name, const std::filesystem::path& dataset);
 std::vector<std::string> task_names();
 
 // The dataset arrays the named inputs read.

@@ -8,7 +8,7 @@
 
 namespace loom::runtime {
 
-Task pusht_task() {
+Task pusht_task(const nlohmann::json& /*record*/) {
   Task t;
   t.name   = "pusht";
   t.inputs = {

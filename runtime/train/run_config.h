@@ -26,10 +26,14 @@ const config::Table<TrainRunConfig>& config_table(const TrainRunConfig*);
 // short names' preset (the transformer's carry DP's AdamW betas (0.9, 0.95), weight decay 0.1 on
 // Linear/attention weights, 1000 warm-up steps, pusht.md 3.5); empty = "unet". A file carries its
 // own backbone; a different non-empty `backbone` is an error naming both.
+// `presets` is the task's (Task::presets): ClothFold's are "clothfold/train/<regime>_<backbone>_<size>"
+// with the transformer as the default backbone; a short name is any <size> of the group's presets.
 std::pair<models::PolicyConfig, TrainConfig> resolve_train_config(const std::string& config, const std::string& regime,
                                                                   const std::string& backbone = "",
-                                                                  const std::vector<std::string>& sets = {});
+                                                                  const std::vector<std::string>& sets = {},
+                                                                  const TrainPresets& presets = {});
 // The preset a --config names for a regime and backbone ("" when it names a file).
-std::string train_preset_name(const std::string& config, const std::string& regime, const std::string& backbone);
+std::string train_preset_name(const std::string& config, const std::string& regime, const std::string& backbone,
+                              const TrainPresets& presets = {});
 
 }  // namespace loom::runtime

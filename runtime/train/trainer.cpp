@@ -86,9 +86,10 @@ TrainResult train_policy(const Task& task, const models::PolicyConfig& policy, c
   graph::Program& prog = step.program();
   graph::Ema      ema(ps);
 
-  const nlohmann::json run_config = {{"task", task.name}, {"policy", policy.to_json()}, {"train", tc.to_json()},
-                                     {"normalizer", norm.to_json()}, {"windows", windows.size()},
-                                     {"episodes", data.episode_ends.size()}, {"parameters", ps.numel()}};
+  nlohmann::json run_config = {{"task", task.name}, {"policy", policy.to_json()}, {"train", tc.to_json()},
+                               {"normalizer", norm.to_json()}, {"windows", windows.size()},
+                               {"episodes", data.episode_ends.size()}, {"parameters", ps.numel()}};
+  if (!task.record.is_null()) run_config["task_record"] = task.record;  // rebuilds the task at evaluation
   graph::Checkpoint ck{.params = &ps, .opt = &step.optimizer(), .ema = tc.ema ? &ema : nullptr};
   std::int64_t      s = 0;
   if (resume && run.has_checkpoint()) {
@@ -105,7 +106,8 @@ TrainResult train_policy(const Task& task, const models::PolicyConfig& policy, c
     if (models::PolicyConfig::from_json(saved.at("policy"), what).to_json() != run_config.at("policy") ||
         TrainConfig::from_json(saved.at("train"), what).to_json() != run_config.at("train") ||
         PolicyNormalizers::from_json(saved.at("normalizer"), what).to_json() != run_config.at("normalizer") ||
-        saved.value("task", nlohmann::json("pusht")) != nlohmann::json(task.name))
+        saved.value("task", nlohmann::json("pusht")) != nlohmann::json(task.name) ||
+        saved.value("task_record", nlohmann::json()) != task.record)
       fail("{}: its task, policy/train config or normalizer differs from this run's; resume needs the same config and data",
            what);
     s = ck.step;

@@ -246,7 +246,8 @@ TEST(Config, EveryPresetParses) {
     SCOPED_TRACE(name);
     // the embedded text is the checked-in file
     EXPECT_EQ(std::string(text), read_text(std::string(LOOM_SOURCE_DIR) + "/configs/" + name + ".json"));
-    if (name.rfind("pusht/", 0) == 0) expect_round_trip(config::load<runtime::TrainRunConfig>(name, {}));
+    if (name.rfind("pusht/", 0) == 0 || name.rfind("clothfold/train/", 0) == 0)
+      expect_round_trip(config::load<runtime::TrainRunConfig>(name, {}));
     else if (name.rfind("clothfold/expert/", 0) == 0) expect_round_trip(config::load<envs::cloth::ClothExpertConfig>(name, {}));
     else if (name.rfind("clothfold/", 0) == 0) expect_round_trip(config::load<envs::cloth::ClothRunConfig>(name, {}));
     else ADD_FAILURE() << "a preset outside pusht/ and clothfold/: " << name;

@@ -1,0 +1,126 @@
+// ClothFold as a task (../shared/reference/clothfold_dmfd.md sections 1.5, 2.5). Policy inputs by
+// regime, each the env's field and the dataset array `loom demos` stores it as:
+// - "state": the 18 key-point values (the 4 corners' xyz, then the 2 pickers'), obs/key_point /
+//   key_point;
+// - "image": the RGB observation, obs/image / image ([S, S, 3] u8, S = the demos' size, DMfD 32);
+// - "agent_pos": the two pickers' xyz (key-point values 12..17), the proprioception an image
+//   policy takes beside the image as DP's take the agent position;
+// - "action": 8-D, per picker [dx, dy, dz] in [-1, 1] (0.01 m per frame) and the pick flag.
+// Regimes other than state have no presets yet (issue 25), but read their fields from here.
+//
+// Protocol: DMfD's eval_agent_five_seeds, seeds 100, 201, 302, 403, 504 x 20 episodes = 100, 100
+// env steps, score = the final step's normalized performance (equation 2); episode j of seed s
+// runs env seed episode_seed(s, j). Unlike DMfD (which evaluates on training ids 0..799, section
+// 1.2), every episode starts an *evaluation* variation of the set the demonstrations came from:
+// the env draws id eval_begin + hash(env seed) % (eval_end - eval_begin), with replacement as
+// DMfD's reset draws, and generates that id's cloth at the reset (ClothFoldConfig::variation_ids),
+// so only the ids drawn are ever generated. A failed episode ends in its last good state, is
+// scored there and flagged (rollout.h); the eval reports count it.
+//
+// Record (Task::record, from the dataset's env_args and source): {"env": the ClothFold env config
+// the demos were made with, "variation_seed": S, "eval_ids": [begin, end), "train_ids_used":
+// [0, u)}. Without one: the cpu preset and `loom demos`' defaults (seed 0, 1000 ids, 800 training).
+#include <algorithm>
+#include <array>
+#include <nlohmann/json.hpp>
+
+#include "common/error.h"
+#include "envs/cloth/cloth_config.h"
+#include "envs/cloth/cloth_fold.h"
+#include "runtime/task/task.h"
+
+namespace loom::runtime {
+
+namespace {
+
+using envs::cloth::ClothFold;
+using envs::cloth::ClothFoldConfig;
+
+// The record's env config and evaluation ids (the defaults for a null record).
+struct ClothRecord {
+  ClothFoldConfig    env = ClothFoldConfig::cpu();
+  std::uint64_t      variation_seed = 0;
+  std::array<int, 2> eval_ids = {800, 1000};
+};
+
+ClothRecord read_record(const nlohmann::json& r) {
+  ClothRecord c;
+  if (r.is_null()) return c;
+  const std::string what = "clothfold task record";
+  if (!r.is_object() || !r.contains("env") || !r.contains("variation_seed") || !r.contains("eval_ids"))
+    fail("{}: needs 'env', 'variation_seed' and 'eval_ids'", what);
+  c.env            = config::from_json<ClothFoldConfig>(r.at("env"), what + ": env");
+  c.variation_seed = r.at("variation_seed").get<std::uint64_t>();
+  c.eval_ids       = r.at("eval_ids").get<std::array<int, 2>>();
+  if (c.eval_ids[0] < 0 || c.eval_ids[1] <= c.eval_ids[0])
+    fail("{}: eval_ids [{}, {}) is empty", what, c.eval_ids[0], c.eval_ids[1]);
+  return c;
+}
+
+// The record of a `loom demos` dataset: its env_args' set and split, its source's resolved env config.
+nlohmann::json record_of_dataset(const envs::DatasetInfo& info, const std::string& file) {
+  const auto parse = [&](const std::string& text, const char* attr) {
+    try {
+      return nlohmann::json::parse(text);
+    } catch (const nlohmann::json::exception&) {
+      fail("{}: its {} attribute is not JSON", file, attr);
+    }
+  };
+  const auto args = parse(info.env_args, "env_args");
+  const auto src  = parse(info.source, "source");
+  for (const char* key : {"variation_seed", "eval_ids"})
+    if (!args.is_object() || !args.contains(key))
+      fail("{}: env_args has no '{}' (not a `loom demos --task clothfold` dataset?)", file, key);
+  if (!src.is_object() || !src.contains("config") || !src["config"].contains("env"))
+    fail("{}: source has no 'config.env' (the env config the demos were made with)", file);
+  nlohmann::json r = {{"env", src["config"]["env"]}, {"variation_seed", args["variation_seed"]},
+                      {"eval_ids", args["eval_ids"]}};
+  if (args.contains("train_ids_used")) r["train_ids_used"] = args["train_ids_used"];
+  (void)read_record(r);  // checked here, where the file can be named
+  return r;
+}
+
+}  // namespace
+
+Task clothfold_task(const nlohmann::json& record) {
+  const ClothRecord rec = read_record(record);
+  Task              t;
+  t.name    = "clothfold";
+  t.record  = record;
+  t.presets = {.group = "clothfold/train", .backbone = "transformer"};  // the seed's backbone on ClothFold
+  t.inputs  = {
+      {.name = "state", .dataset = {{"obs/key_point"}}, .env = {{"key_point"}}},
+      {.name = "agent_pos", .dataset = {{"obs/key_point", 12, 6}}, .env = {{"key_point", 12, 6}}},
+      {.name = "image", .dataset = {{"obs/image"}}, .env = {{"image"}}},
+      {.name = "action", .dataset = {{"actions"}}, .env = {}},
+  };
+  auto& p              = t.protocol;
+  p.seed_groups        = {100, 201, 302, 403, 504};
+  p.episodes_per_group = 20;
+  p.test_episodes      = 100;
+  p.train_episodes     = 0;
+  p.train_seeds        = false;  // every env draws an evaluation id: "train" episodes would be more of the same
+  p.max_steps          = 100;  // SoftGym's horizon
+  p.score              = EvalProtocol::Score::final_reward;
+  p.score_field        = "normalized_performance";
+  p.episode_max        = {{"variation", "variation"}, {"normalized_performance", "max_normalized_performance"}};
+  t.record_of          = record_of_dataset;
+  t.make_env = [rec](int n, const std::vector<std::string>& fields, int max_steps) -> std::unique_ptr<BatchedEnv> {
+    auto has = [&](const char* f) { return std::find(fields.begin(), fields.end(), f) != fields.end(); };
+    ClothFoldConfig c    = rec.env;
+    c.horizon            = max_steps;
+    c.privileged         = has("particles") || has("cloth_dims");
+    c.image_size         = has("image") ? (rec.env.image_size > 0 ? rec.env.image_size : 32) : 0;
+    c.variations         = nullptr;
+    c.eval               = false;
+    c.variation_by_index = false;
+    c.variation_seed     = rec.variation_seed;
+    c.variation_ids      = rec.eval_ids;
+    return std::make_unique<BatchOf<ClothFold>>(c, n);
+  };
+  // A finished episode's env holds its pickers still with nothing picked (a failed env no longer simulates).
+  t.idle_action = [](BatchedEnv&, int, std::span<float> action) { std::fill(action.begin(), action.end(), 0.0f); };
+  return t;
+}
+
+}  // namespace loom::runtime
