@@ -85,6 +85,18 @@ EvalSettings protocol_defaults(const runtime::EvalProtocol& p) {
   return s;
 }
 
+// The inverse: the protocol with the settings' episodes, seeds and horizon.
+runtime::EvalProtocol with_settings(runtime::EvalProtocol p, const EvalSettings& s) {
+  p.test_episodes      = s.test_episodes;
+  p.train_episodes     = s.train_episodes;
+  p.test_seed0         = s.test_start;
+  p.train_seed0        = s.train_start;
+  p.seed_groups        = s.seeds;
+  p.episodes_per_group = s.episodes_per_seed;
+  p.max_steps          = s.max_steps;
+  return p;
+}
+
 // The task's protocol, then --config, then --set, then the flags given. With seed groups the test
 // episodes are seeds x episodes_per_seed (a --test-episodes that disagrees is an error).
 EvalSettings resolve_settings(const EvalOptions& o, const runtime::EvalProtocol& protocol) {
@@ -131,14 +143,7 @@ void run_eval(const EvalOptions& opts) {
     fail("--task {} but {} was trained on task {}", opts.task, opts.checkpoint, meta.task);
   const runtime::Task   task     = runtime::task(meta.task, meta.task_record);
   const EvalSettings    o        = resolve_settings(opts, task.protocol);
-  runtime::EvalProtocol protocol = task.protocol;
-  protocol.test_seed0         = o.test_start;
-  protocol.test_episodes      = o.test_episodes;
-  protocol.train_seed0        = o.train_start;
-  protocol.train_episodes     = o.train_episodes;
-  protocol.seed_groups        = o.seeds;
-  protocol.episodes_per_group = o.episodes_per_seed;
-  protocol.max_steps          = o.max_steps;
+  const runtime::EvalProtocol protocol = with_settings(task.protocol, o);
   if (!opts.out.empty()) {  // checked before the evaluation runs, not after
     ensure_output_dir(opts.out, "--out");
     remove_stale_temps_in(opts.out);  // eval.json's and the videos' of a killed evaluation

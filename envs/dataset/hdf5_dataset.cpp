@@ -273,9 +273,7 @@ struct DatasetReader::Impl {
     const hsize_t stored = H5Dget_storage_size(ds);
     if (bytes > 0 && stored == 0)
       fail("{}: {} has shape {} but no data written (unallocated storage)", file, object, fmt::join(dims, " x "));
-    // Deflate expands at most 1032:1, so a shape beyond that of what is stored is a damaged
-    // header: an error before allocating what it declares.
-    if (bytes / 1100 > stored + (1u << 20))
+    if (!h5::storage_can_hold(bytes, stored))
       fail("{}: {} has shape {} ({} bytes) but stores only {} bytes (damaged file?)", file, object,
            fmt::join(dims, " x "), bytes, stored);
     Array a = [&] {

@@ -409,12 +409,12 @@ std::vector<std::string> read_strings(hid_t loc, const std::string& path, const 
   const auto               n = static_cast<std::size_t>(H5Sget_simple_extent_npoints(space));
   std::vector<std::string> out;
   if (n == 0) return out;
-  // What the shape declares against what the file stores (deflate expands at most 1032:1; a
-  // variable-length element is 16 bytes on disk): a damaged header is an error, not a 6 TB buffer.
+  // What the shape declares against what the file stores (a variable-length element is 16 bytes
+  // on disk): a damaged header is an error, not a 6 TB buffer.
   const std::size_t width  = H5Tis_variable_str(type) > 0 ? 16 : H5Tget_size(type);
   const hsize_t     stored = H5Dget_storage_size(ds);
   std::size_t       bytes  = 0;
-  if (__builtin_mul_overflow(n, std::max<std::size_t>(width, 1), &bytes) || bytes / 1100 > stored + (1u << 20))
+  if (__builtin_mul_overflow(n, std::max<std::size_t>(width, 1), &bytes) || !storage_can_hold(bytes, stored))
     fail("{}: {} declares {} strings of {} bytes but stores {} bytes (damaged file?)", file, path, n, width, stored);
   if (H5Tis_variable_str(type) > 0) {
     Handle mem = string_type(true);

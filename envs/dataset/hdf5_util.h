@@ -68,6 +68,12 @@ std::vector<std::string> link_names(hid_t group, const std::string& file, const 
 bool is_group(hid_t loc, const std::string& name);
 bool is_dataset(hid_t loc, const std::string& name);
 
+// Can `stored` bytes in the file hold a dataset that declares `declared` bytes? Deflate expands at
+// most 1032:1, so anything beyond that is a damaged header, to be refused before allocating it.
+inline bool storage_can_hold(std::uint64_t declared, std::uint64_t stored) {
+  return declared / 1100 <= stored + (std::uint64_t{1} << 20);
+}
+
 // Runs `read` in a forked child process and returns its strings: on some damaged files libhdf5
 // loops forever, crashes, or allocates what a damaged length declares (a 4 GB string), which
 // only a separate process can be timed out of, capped and survive. The child runs under a time
