@@ -2,13 +2,15 @@
 // test seeds 100000.., 6 train seeds 0..5, 300 steps, score = max reward, success = coverage > 0.95;
 // ClothFold: DMfD's seeds 100, 201, 302, 403, 504 x 20 episodes on the dataset's evaluation
 // variations, 100 steps, score = the final normalized performance, reported as mean, std, median and
-// quartiles). The task and its record (a ClothFold dataset's env and split) come from the checkpoint.
+// quartiles). The task and its record (a ClothFold dataset's env and split) come from the checkpoint;
+// `--expert --task T --dataset D` runs the task's scripted expert on the same episodes instead.
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -63,6 +65,8 @@ const config::Table<EvalSettings>& config_table(const EvalSettings*) {
 
 struct EvalOptions {
   std::string              checkpoint;
+  bool                     expert = false;  // the task's scripted expert instead of a checkpoint
+  std::string              dataset;         // with --expert: the demos whose env, split and expert are used
   std::string              task;  // empty: the checkpoint's
   std::string              config;  // --config FILE: EvalSettings as JSON
   std::vector<std::string> sets;
@@ -136,12 +140,27 @@ EvalSettings resolve_settings(const EvalOptions& o, const runtime::EvalProtocol&
   return s;
 }
 
-void run_eval(const EvalOptions& opts) {
-  // The task the checkpoint was trained on, configured as it was (ClothFold: the demos' env and split).
+// The task the checkpoint was trained on, configured as it was (ClothFold: the demos' env and
+// split); with --expert, the task configured by --dataset.
+runtime::Task task_to_evaluate(const EvalOptions& opts) {
+  if (opts.expert) {
+    if (opts.task.empty()) fail("--expert needs --task (the task whose scripted expert runs)");
+    if (opts.dataset.empty()) fail("--expert needs --dataset (the demonstrations whose env, split and expert settings it uses)");
+    for (const char* flag : {"--sampler", "--inference-steps"})
+      if (opts.given.at(flag)->count() > 0) fail("{}: the scripted expert does not sample", flag);
+    runtime::Task t = runtime::task_for_dataset(opts.task, opts.dataset);
+    if (!t.expert) fail("--expert: task {} has no scripted expert", opts.task);
+    return t;
+  }
+  if (opts.checkpoint.empty()) fail("--checkpoint is required (or --expert with --task and --dataset)");
   const auto meta = runtime::read_checkpoint_policy(opts.checkpoint, graph::read_safetensors(opts.checkpoint));
   if (!opts.task.empty() && opts.task != meta.task)
     fail("--task {} but {} was trained on task {}", opts.task, opts.checkpoint, meta.task);
-  const runtime::Task   task     = runtime::task(meta.task, meta.task_record);
+  return runtime::task(meta.task, meta.task_record);
+}
+
+void run_eval(const EvalOptions& opts) {
+  const runtime::Task   task     = task_to_evaluate(opts);
   const EvalSettings    o        = resolve_settings(opts, task.protocol);
   const runtime::EvalProtocol protocol = with_settings(task.protocol, o);
   if (!opts.out.empty()) {  // checked before the evaluation runs, not after
@@ -160,13 +179,21 @@ void run_eval(const EvalOptions& opts) {
   }
   const int n     = o.test_episodes + o.train_episodes;
   if (n < 1) fail("--test-episodes plus --train-episodes must be at least 1");
-  runtime::PolicyRunner policy(opts.checkpoint, n, runtime::max_threads());
-  if (!o.sampler.empty() || o.inference_steps > 0)
-    policy.set_sampler(o.sampler.empty() ? policy.config().sampler : o.sampler,
-                       o.inference_steps > 0 ? o.inference_steps : policy.config().num_inference_steps);
-  spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", opts.checkpoint, policy.train_step(), n,
-               policy.config().sampler, policy.config().num_inference_steps);
-  const auto r = runtime::evaluate(task, protocol, policy, cfg);
+  std::optional<runtime::PolicyRunner> policy;
+  runtime::EvalResult                  r;
+  if (opts.expert) {
+    spdlog::info("evaluating task {}'s scripted expert ({}) on {} episodes of {}", task.name, task.expert().name, n,
+                 opts.dataset);
+    r = runtime::evaluate_expert(task, protocol, cfg);
+  } else {
+    policy.emplace(opts.checkpoint, n, runtime::max_threads());
+    if (!o.sampler.empty() || o.inference_steps > 0)
+      policy->set_sampler(o.sampler.empty() ? policy->config().sampler : o.sampler,
+                          o.inference_steps > 0 ? o.inference_steps : policy->config().num_inference_steps);
+    spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", opts.checkpoint, policy->train_step(), n,
+                 policy->config().sampler, policy->config().num_inference_steps);
+    r = runtime::evaluate(task, protocol, *policy, cfg);
+  }
   if (!opts.quiet) {  // per episode: seed (group seed and episode), split, score, the tracked maxima, success, steps
     std::printf("%-8s %-6s %7s", r.grouped ? "seed/ep" : "seed", "split", "score");
     std::vector<int> width;  // each tracked field's column: its name's width, at least 9
@@ -198,11 +225,16 @@ void run_eval(const EvalOptions& opts) {
   if (!opts.out.empty()) {
     std::filesystem::create_directories(opts.out);
     auto j          = r.to_json();
-    j["checkpoint"] = opts.checkpoint;
     j["settings"]   = config::to_json(o);  // the resolved evaluation config
-    j["train_step"] = policy.train_step();
-    j["sampler"]    = policy.config().sampler;
-    j["inference_steps"] = policy.config().num_inference_steps;
+    if (policy) {
+      j["checkpoint"]      = opts.checkpoint;
+      j["train_step"]      = policy->train_step();
+      j["sampler"]         = policy->config().sampler;
+      j["inference_steps"] = policy->config().num_inference_steps;
+    } else {
+      j["expert"]  = task.expert().name;
+      j["dataset"] = opts.dataset;
+    }
     if (o.videos > 0) {
       j["videos"] = nlohmann::json::array();
       for (const auto& e : r.episodes)
@@ -217,7 +249,13 @@ void run_eval(const EvalOptions& opts) {
 RunFn add_eval_command(CLI::App& root) {
   auto  opt = std::make_shared<EvalOptions>();
   auto* cmd = root.add_subcommand("eval", "Evaluate a policy checkpoint in batched rollouts (its task's protocol)");
-  cmd->add_option("--checkpoint", opt->checkpoint, "Training checkpoint (checkpoint.safetensors)")->required()->check(CLI::ExistingFile);
+  auto* ckpt = cmd->add_option("--checkpoint", opt->checkpoint, "Training checkpoint (checkpoint.safetensors)")->check(CLI::ExistingFile);
+  auto* expert = cmd->add_flag("--expert", opt->expert, "Evaluate the task's scripted expert instead (needs --task and --dataset; clothfold: "
+                "DMfD's expert with the demos' settings), the ceiling of the task's policies on the same episodes")
+      ->excludes(ckpt);
+  cmd->add_option("--dataset", opt->dataset, "With --expert: the demonstrations (loom HDF5) whose env, split and expert are used")
+      ->check(CLI::ExistingFile)
+      ->needs(expert);
   auto& f   = opt->flags;
   auto  add = [&](const char* name, auto& field, const char* help) {
     auto* o = cmd->add_option(name, field, help);

@@ -7,7 +7,9 @@
 
 #include "common/error.h"
 #include "runtime/study/study.h"
+#include "runtime/task/task.h"
 #include "tools/command.h"
+#include "tools/eval_flags.h"
 
 namespace loom::tools {
 
@@ -62,7 +64,6 @@ void run_study_command(StudyOptions& o) {
       fail("--regimes: '{}' is not one of state, image, privileged", r);
   o.cfg.demos = split_numbers<std::int64_t>(o.demos, "--demos", 1);
   o.cfg.seeds = split_numbers<std::uint64_t>(o.seeds, "--seeds", 0);
-  o.cfg.eval  = runtime::PeriodicEvalConfig::from_json(o.cfg.eval.to_json(), "--eval-* flags");
   const auto status = runtime::run_study(o.cfg);
   int        skipped = 0;
   for (const auto& s : status) skipped += s.skipped;
@@ -76,23 +77,19 @@ RunFn add_study_command(CLI::App& root) {
   auto  opt = std::make_shared<StudyOptions>();
   auto& c   = opt->cfg;
   auto* cmd = root.add_subcommand("study", "Sample-efficiency study: regimes x demonstration counts x seeds, table and plots");
-  cmd->add_option("--task", c.task, "Task")->check(CLI::IsMember({"pusht"}))->capture_default_str();
+  cmd->add_option("--task", c.task, "Task (clothfold also evaluates its scripted expert on the same episodes)")
+      ->check(CLI::IsMember(runtime::task_names()))->capture_default_str();
   cmd->add_option("--regimes", opt->regimes, "Comma-separated regimes (state, image, privileged)")->capture_default_str();
   cmd->add_option("--demos", opt->demos, "Comma-separated demonstration counts (first N demos)")->capture_default_str();
   cmd->add_option("--seeds", opt->seeds, "Comma-separated training seeds")->capture_default_str();
-  cmd->add_option("--config", c.config, "Preset (cpu, paper, or a full name under configs/pusht/) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--config", c.config, "Preset (cpu, paper, or a full name under the task's configs/<task>/) or a JSON file with 'policy' and 'train'")->capture_default_str();
   cmd->add_option("--set", c.sets, "Override one config value, KEY.PATH=VALUE (JSON, else a string), e.g. policy.sampler=ddim; repeatable "
-                  "(the --eval-* settings replace train.eval)")->allow_extra_args(false);
+                  "(then each --eval-* flag given replaces that value of train.eval)")->allow_extra_args(false);
   cmd->add_option("--steps", c.steps, "Optimizer steps per run (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));
   cmd->add_option("--batch", c.batch, "Batch size (overrides the config)")->check(CLI::Range(1, 65536));
   cmd->add_option("--warmup-steps", c.warmup_steps, "LR warm-up steps (overrides the config; scale it with --steps)")
       ->check(CLI::Range(int64_t{0}, int64_t{100000000}));
-  cmd->add_option("--eval-every", c.eval.every, "Periodic evaluation every N steps (0 = only the final one)")->check(CLI::Range(int64_t{0}, int64_t{100000000}));
-  cmd->add_option("--eval-episodes", c.eval.test_episodes, "Test episodes per evaluation (seeds 100000..)")->check(CLI::Range(0, 100000))->capture_default_str();
-  cmd->add_option("--eval-train-episodes", c.eval.train_episodes, "Train-seed episodes per evaluation (seeds 0..)")->check(CLI::Range(0, 100000))->capture_default_str();
-  cmd->add_option("--eval-max-steps", c.eval.max_steps, "Env steps per evaluation episode")->check(CLI::Range(1, 100000))->capture_default_str();
-  cmd->add_option("--eval-sampler", c.eval.sampler, "Evaluation sampler (default: the policy's, DDPM 100)")->check(CLI::IsMember({"ddpm", "ddim"}));
-  cmd->add_option("--eval-inference-steps", c.eval.inference_steps, "Evaluation denoising steps (e.g. 10 with ddim)")->check(CLI::Range(1, 1000));
+  add_eval_override_flags(*cmd, c.eval);
   auto* ds = cmd->add_option("--dataset", c.dataset, "loom HDF5 dataset (from `loom import`)")->check(CLI::ExistingFile);
   auto* out = cmd->add_option("--out", c.out, "Study directory");
   cmd->add_option("--report-only", opt->report_only, "Only rebuild results.md and the plots of this study directory")

@@ -14,6 +14,7 @@
 #include "runtime/train/run_config.h"
 #include "runtime/train/trainer.h"
 #include "tools/command.h"
+#include "tools/eval_flags.h"
 
 namespace loom::tools {
 
@@ -33,9 +34,9 @@ struct TrainOptions {
   std::string   normalize_on = "all";
   // Overrides of the config's train section, applied when the flag is given (after --set).
   std::optional<std::uint64_t> seed;
-  std::optional<std::int64_t>  steps, warmup_steps, checkpoint_every, eval_every;
-  std::optional<int>           batch, eval_test, eval_train, eval_max_steps, eval_inference_steps;
-  std::optional<std::string>   eval_sampler;
+  std::optional<std::int64_t>  steps, warmup_steps, checkpoint_every;
+  std::optional<int>           batch;
+  runtime::PeriodicEvalOverrides eval;
 };
 
 void run_train(const TrainOptions& o) {
@@ -47,13 +48,7 @@ void run_train(const TrainOptions& o) {
   if (o.batch) train.batch_size = *o.batch;
   if (o.warmup_steps) train.warmup_steps = *o.warmup_steps;
   if (o.checkpoint_every) train.checkpoint_every = *o.checkpoint_every;
-  if (o.eval_every) train.eval.every = *o.eval_every;
-  if (o.eval_test) train.eval.test_episodes = *o.eval_test;
-  if (o.eval_train) train.eval.train_episodes = *o.eval_train;
-  if (o.eval_max_steps) train.eval.max_steps = *o.eval_max_steps;
-  if (o.eval_sampler) train.eval.sampler = *o.eval_sampler;
-  if (o.eval_inference_steps) train.eval.inference_steps = *o.eval_inference_steps;
-  train.eval = runtime::PeriodicEvalConfig::from_json(train.eval.to_json(), "--eval-* flags");
+  train.eval = o.eval.applied_to(train.eval);
 
   const auto reader = envs::DatasetReader::open(o.dataset);
   std::vector<std::string> demos;
@@ -114,12 +109,7 @@ RunFn add_train_command(CLI::App& root) {
   cmd->add_option("--normalize-on", opt->normalize_on,
                   "Fit the min-max normalizers on all demonstrations of the dataset (DP) or only the training ones")
       ->check(CLI::IsMember({"all", "train"}))->capture_default_str();
-  cmd->add_option("--eval-every", opt->eval_every, "Evaluate the EMA weights every N steps (0 = off)")->check(CLI::Range(int64_t{0}, int64_t{100000000}));
-  cmd->add_option("--eval-episodes", opt->eval_test, "Test episodes per evaluation (seeds 100000..; default 50)")->check(CLI::Range(0, 100000));
-  cmd->add_option("--eval-train-episodes", opt->eval_train, "Train-seed episodes per evaluation (seeds 0..; default 6)")->check(CLI::Range(0, 100000));
-  cmd->add_option("--eval-max-steps", opt->eval_max_steps, "Env steps per evaluation episode (default 300)")->check(CLI::Range(1, 100000));
-  cmd->add_option("--eval-sampler", opt->eval_sampler, "Evaluation sampler (default: the policy's, DDPM 100)")->check(CLI::IsMember({"ddpm", "ddim"}));
-  cmd->add_option("--eval-inference-steps", opt->eval_inference_steps, "Evaluation denoising steps (e.g. 10 with ddim)")->check(CLI::Range(1, 1000));
+  add_eval_override_flags(*cmd, opt->eval);
   return [opt] { run_train(*opt); };
 }
 

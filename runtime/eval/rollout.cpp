@@ -70,7 +70,8 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner
   const ActionSource source{pc.n_obs_steps, pc.n_action_steps, policy.inputs(),
                             [&](const FieldBatch& obs, std::span<float> actions, std::uint64_t call) {
                               policy.act(obs, actions, options.sample_seed, call);
-                            }};
+                            },
+                            /*bind=*/{}};
   return evaluate(task, protocol, source, options);
 }
 
@@ -165,6 +166,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
 
   std::unique_ptr<BatchedEnv> env = task.make_env(n, env_fields(task, source.inputs), protocol.max_steps);
   env->reset(seeds);
+  if (source.bind) source.bind(*env);
   const auto& spec = env->spec();
   const auto  ad   = static_cast<std::size_t>(spec.action_dim);
 
@@ -296,6 +298,21 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   r.test_stats_ok = ScoreStats::of(ok);
   r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return r;
+}
+
+EvalResult evaluate_expert(const Task& task, const EvalProtocol& protocol, const EvalOptions& options) {
+  if (!task.expert) fail("task {} has no scripted expert", task.name);
+  auto         expert = std::make_shared<Task::Expert>(task.expert());
+  BatchedEnv*  bound  = nullptr;
+  ActionSource source;
+  source.n_obs_steps    = 1;
+  source.n_action_steps = 1;  // the expert decides every env step from the state it sees
+  source.bind = [expert, &bound](BatchedEnv& env) {
+    bound = &env;
+    expert->begin(env);
+  };
+  source.act = [expert, &bound](const FieldBatch&, std::span<float> actions, std::uint64_t) { expert->act(*bound, actions); };
+  return evaluate(task, protocol, source, options);
 }
 
 }  // namespace loom::runtime

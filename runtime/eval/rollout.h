@@ -76,11 +76,17 @@ struct ActionSource {
   int                      n_action_steps = 8;
   std::vector<std::string> inputs;  // the policy inputs read (task input names)
   std::function<void(const FieldBatch& obs, std::span<float> actions, std::uint64_t call)> act;
+  // Optional: called once with the batch after its reset, for sources that act on the envs' own
+  // state (a scripted expert) rather than on observations.
+  std::function<void(BatchedEnv& env)> bind;
 };
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const ActionSource& source,
                     const EvalOptions& options = {});
 // A trained policy; its batch must equal the protocol's number of episodes.
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options = {});
+// The task's scripted expert (Task::expert) on the protocol's episodes, one action per env step;
+// an error naming the task when it has none.
+EvalResult evaluate_expert(const Task& task, const EvalProtocol& protocol, const EvalOptions& options = {});
 
 }  // namespace loom::runtime

@@ -37,21 +37,42 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
   const auto reader  = envs::DatasetReader::open(cfg.dataset);
   ensure_output_dir(cfg.out, "--out");
-  nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
-                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
-                          {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", cfg.eval.to_json()}, {"dataset", cfg.dataset.string()}};
-  write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
-
-  std::vector<StudyRunStatus> status;
-  const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
+  // Every regime's resolved config first, so a bad one fails before any run starts.
+  std::vector<std::pair<models::PolicyConfig, TrainConfig>> configs;
+  nlohmann::json                                            evals = nlohmann::json::object();
   for (const auto& regime : cfg.regimes) {
     auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets, task.presets);
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
     if (cfg.steps) train.steps = *cfg.steps;
     if (cfg.batch) train.batch_size = *cfg.batch;
     if (cfg.warmup_steps) train.warmup_steps = *cfg.warmup_steps;
-    train.eval    = cfg.eval;
+    train.eval    = cfg.eval.applied_to(train.eval);
     train.threads = threads;
+    evals[regime] = train.eval.to_json();
+    configs.emplace_back(policy, train);
+  }
+  nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
+                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
+                          {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", evals}, {"dataset", cfg.dataset.string()}};
+  write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
+
+  // The scripted expert on the evaluation episodes (the first regime's settings; the sampler does not apply).
+  if (task.expert && !fs::exists(cfg.out / "expert" / "eval.json")) {
+    const PeriodicEvalConfig& e = configs.front().second.eval;
+    spdlog::info("the scripted expert on the {} evaluation episodes", e.test_episodes + e.train_episodes);
+    auto j = evaluate_expert(task, eval_protocol(task, e)).to_json();
+    j["expert"]   = task.expert().name;
+    j["settings"] = e.to_json();
+    fs::create_directories(cfg.out / "expert");
+    write_file_atomically(cfg.out / "expert" / "eval.json", j.dump(2) + "\n");
+    spdlog::info("  expert: test mean score {:.4f}", j.at("test_mean_score").get<double>());
+  }
+
+  std::vector<StudyRunStatus> status;
+  const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
+  for (std::size_t ri = 0; ri < cfg.regimes.size(); ++ri) {
+    const auto& regime = cfg.regimes[ri];
+    auto& [policy, train] = configs[ri];
     for (const std::int64_t n : cfg.demos) {
       const auto   names = envs::first_n_demos(reader.demos(), n);
       TrainingData data;  // read once per demo count, only if a run needs it
@@ -78,23 +99,23 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
         // The last periodic eval already evaluated this checkpoint with these settings: reuse it.
         const fs::path last = fs::path(eval_checkpoint_path(dir, train.steps)).replace_extension(".eval.json");
         nlohmann::json j;
-        if (cfg.eval.every > 0 && fs::exists(last)) {
+        if (train.eval.every > 0 && fs::exists(last)) {
           std::ifstream in(last);
           j = nlohmann::json::parse(in);
           j.erase("settings");
         } else {
-          j = evaluate_checkpoint_episodes(task, dir / "checkpoint.safetensors", cfg.eval, threads).to_json();
+          j = evaluate_checkpoint_episodes(task, dir / "checkpoint.safetensors", train.eval, threads).to_json();
         }
         j["regime"]     = regime;
         j["demos"]      = n;
         j["seed"]       = seed;
         j["train_step"] = train.steps;
         j["checkpoint"] = "checkpoint.safetensors";
-        j["settings"]   = cfg.eval.to_json();
+        j["settings"]   = train.eval.to_json();
         write_file_atomically(dir / "eval.json", j.dump(2) + "\n");
-        spdlog::info("  final eval: test mean score {:.3f}, success {:.1f}%, train mean score {:.3f}",
+        spdlog::info("  final eval: test mean score {:.3f}, success {:.1f}%, train mean score {:.3f}, {} failed episodes",
                      j.at("test_mean_score").get<double>(), 100 * j.at("test_success_rate").get<double>(),
-                     j.at("train_mean_score").get<double>());
+                     j.at("train_mean_score").get<double>(), j.at("failed_episodes").get<int>());
         status.push_back({dir, false});
       }
     }

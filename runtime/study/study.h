@@ -1,9 +1,11 @@
 // The sample-efficiency study (issue 5; the seed's Figures 1-3): regimes x demonstration counts x
 // seeds, each run a directory <out>/<regime>/demos<N>/seed<S>/ trained on the first N demos
 // (envs/dataset/subsets.h) by the same library code as `loom train`, then evaluated once more at
-// the end with the evaluation settings (default: DP's protocol) into eval.json (reused from the last
+// the end with the evaluation settings (the config's train.eval: the task's protocol) into eval.json (reused from the last
 // periodic eval when that one evaluated the final checkpoint with the same settings). A run with an
 // eval.json is finished and skipped; one without is resumed from its checkpoint (or started).
+// A task with a scripted expert (ClothFold) also gets <out>/expert/eval.json: the expert on the same
+// evaluation episodes, the line every policy is compared with.
 // The report (study_report.cpp) is rebuilt from the directories alone: results.md and PNG plots.
 #pragma once
 
@@ -28,9 +30,10 @@ struct StudyConfig {
   std::optional<std::int64_t> steps;         // optimizer steps per run
   std::optional<int>          batch;
   std::optional<std::int64_t> warmup_steps;  // LR warm-up steps
-  // Periodic evals (every = 0: off) and the final evaluation use these settings; the default is
-  // DP's protocol (50 test + 6 train episodes, 300 steps, the policy's DDPM 100 steps).
-  PeriodicEvalConfig         eval;
+  // Periodic evals (every = 0: off) and the final evaluation use the config's train.eval (the
+  // presets hold the task's protocol: PushT DP's 50 test + 6 train episodes of 300 steps, ClothFold
+  // DMfD's 100 episodes of 100 steps; the policy's DDPM 100) with these replacements.
+  PeriodicEvalOverrides      eval;
   int                        threads = 0;      // 0 = all cores
   std::filesystem::path      dataset;          // loom HDF5 (`loom import`)
   std::filesystem::path      out;

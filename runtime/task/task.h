@@ -63,6 +63,9 @@ struct EvalProtocol {
   std::string score_field;  // a scalar float env field scored instead of the reward ("": the reward)
   // Per-episode maxima of scalar env fields, reported under a name: {"coverage", "max_coverage"}.
   std::vector<std::pair<std::string, std::string>> episode_max;
+  // What the score and success are, for reports and plots ("": the task has no success criterion).
+  std::string score_label   = "max coverage reward";
+  std::string success_label = "coverage > 0.95";
 
   std::vector<std::uint64_t> seeds() const;  // env seeds: test, then train; an error past the groups
   int                        episodes() const { return test_episodes + train_episodes; }
@@ -96,6 +99,16 @@ struct Task {
   // so rendering can run on another thread while the rollout goes on.
   std::function<std::vector<float>(BatchedEnv& env, int i)>                                   snapshot;
   std::function<void(std::span<const float> snapshot, const float* action, int size, std::span<std::uint8_t> rgb)> render;
+
+  // Optional scripted expert (ClothFold: DMfD's five-phase folder with the settings the demos were
+  // made with), the ceiling every policy of the task is compared with on the same episodes:
+  // `begin` after the batch's reset, then `act` writes [N, action_dim] from the envs' own state.
+  struct Expert {
+    std::string                                                     name;
+    std::function<void(BatchedEnv& env)>                            begin;
+    std::function<void(BatchedEnv& env, std::span<float> actions)> act;
+  };
+  std::function<Expert()> expert;  // null: the task has no scripted expert
 
   const PolicyInput& input(const std::string& name) const;  // an error naming the task otherwise
   bool               has_input(const std::string& name) const;

@@ -19,13 +19,15 @@
 //
 // Record (Task::record, from the dataset's env_args and source): {"env": the ClothFold env config
 // the demos were made with, "variation_seed": S, "eval_ids": [begin, end), "train_ids_used":
-// [0, u)}. Without one: the cpu preset and `loom demos`' defaults (seed 0, 1000 ids, 800 training).
+// [0, u), "expert": the scripted expert's config (optional)}. Without one: the cpu preset and
+// `loom demos`' defaults (seed 0, 1000 ids, 800 training), the gentle expert.
 #include <algorithm>
 #include <array>
 #include <nlohmann/json.hpp>
 
 #include "common/error.h"
 #include "envs/cloth/cloth_config.h"
+#include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "runtime/task/task.h"
 
@@ -35,10 +37,13 @@ namespace {
 
 using envs::cloth::ClothFold;
 using envs::cloth::ClothFoldConfig;
+using envs::cloth::ClothExpertConfig;
+using envs::cloth::ClothFoldExpert;
 
 // The record's env config and evaluation ids (the defaults for a null record).
 struct ClothRecord {
   ClothFoldConfig    env = ClothFoldConfig::cpu();
+  ClothExpertConfig  expert;  // the expert the demos were made with (the record's "expert"; default gentle)
   std::uint64_t      variation_seed = 0;
   std::array<int, 2> eval_ids = {800, 1000};
 };
@@ -52,6 +57,7 @@ ClothRecord read_record(const nlohmann::json& r) {
   c.env            = config::from_json<ClothFoldConfig>(r.at("env"), what + ": env");
   c.variation_seed = r.at("variation_seed").get<std::uint64_t>();
   c.eval_ids       = r.at("eval_ids").get<std::array<int, 2>>();
+  if (r.contains("expert")) c.expert = config::from_json<ClothExpertConfig>(r.at("expert"), what + ": expert");
   if (c.eval_ids[0] < 0 || c.eval_ids[1] <= c.eval_ids[0])
     fail("{}: eval_ids [{}, {}) is empty", what, c.eval_ids[0], c.eval_ids[1]);
   return c;
@@ -76,6 +82,7 @@ nlohmann::json record_of_dataset(const envs::DatasetInfo& info, const std::strin
   nlohmann::json r = {{"env", src["config"]["env"]}, {"variation_seed", args["variation_seed"]},
                       {"eval_ids", args["eval_ids"]}};
   if (args.contains("train_ids_used")) r["train_ids_used"] = args["train_ids_used"];
+  if (src["config"].contains("expert")) r["expert"] = src["config"]["expert"];
   (void)read_record(r);  // checked here, where the file can be named
   return r;
 }
@@ -103,6 +110,8 @@ Task clothfold_task(const nlohmann::json& record) {
   p.max_steps          = 100;  // SoftGym's horizon
   p.score              = EvalProtocol::Score::final_reward;
   p.score_field        = "normalized_performance";
+  p.score_label        = "final normalized performance";
+  p.success_label      = "";  // DMfD reports the performance only
   p.episode_max        = {{"variation", "variation"}, {"normalized_performance", "max_normalized_performance"}};
   t.record_of          = record_of_dataset;
   t.make_env = [rec](int n, const std::vector<std::string>& fields, int max_steps) -> std::unique_ptr<BatchedEnv> {
@@ -117,6 +126,24 @@ Task clothfold_task(const nlohmann::json& record) {
     c.variation_seed     = rec.variation_seed;
     c.variation_ids      = rec.eval_ids;
     return std::make_unique<BatchOf<ClothFold>>(c, n);
+  };
+  t.expert = [rec] {
+    auto experts = std::make_shared<std::vector<ClothFoldExpert>>();
+    return Task::Expert{
+        .name  = rec.expert.name,
+        .begin =
+            [rec, experts](BatchedEnv& env) {
+              auto& batch = dynamic_cast<BatchOf<ClothFold>&>(env).batch();
+              experts->assign(static_cast<std::size_t>(batch.size()), ClothFoldExpert(rec.expert));
+              for (int i = 0; i < batch.size(); ++i) (*experts)[static_cast<std::size_t>(i)].reset(batch.env(i));
+            },
+        .act =
+            [experts](BatchedEnv& env, std::span<float> actions) {
+              auto&             batch = dynamic_cast<BatchOf<ClothFold>&>(env).batch();
+              const std::size_t ad    = static_cast<std::size_t>(batch.spec().action_dim);
+              for (int i = 0; i < batch.size(); ++i)
+                (*experts)[static_cast<std::size_t>(i)].act(batch.env(i), actions.subspan(static_cast<std::size_t>(i) * ad, ad));
+            }};
   };
   // A finished episode's env holds its pickers still with nothing picked (a failed env no longer simulates).
   t.idle_action = [](BatchedEnv&, int, std::span<float> action) { std::fill(action.begin(), action.end(), 0.0f); };

@@ -39,16 +39,31 @@ const config::Table<PeriodicEvalConfig>& config_table(const PeriodicEvalConfig*)
 
 nlohmann::json PeriodicEvalConfig::to_json() const { return config::to_json(*this); }
 
+PeriodicEvalConfig PeriodicEvalOverrides::applied_to(PeriodicEvalConfig cfg) const {
+  if (every) cfg.every = *every;
+  if (test_episodes) cfg.test_episodes = *test_episodes;
+  if (train_episodes) cfg.train_episodes = *train_episodes;
+  if (max_steps) cfg.max_steps = *max_steps;
+  if (sampler) cfg.sampler = *sampler;
+  if (inference_steps) cfg.inference_steps = *inference_steps;
+  return PeriodicEvalConfig::from_json(cfg.to_json(), "--eval-* flags");
+}
+
 PeriodicEvalConfig PeriodicEvalConfig::from_json(const nlohmann::json& j, const std::string& what) {
   return config::from_json<PeriodicEvalConfig>(j, what);
 }
 
-EvalResult evaluate_checkpoint_episodes(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
-                                        int threads) {
+EvalProtocol eval_protocol(const Task& task, const PeriodicEvalConfig& cfg) {
   EvalProtocol protocol   = task.protocol;
   protocol.test_episodes  = cfg.test_episodes;
   protocol.train_episodes = cfg.train_episodes;
   protocol.max_steps      = cfg.max_steps;
+  return protocol;
+}
+
+EvalResult evaluate_checkpoint_episodes(const Task& task, const fs::path& checkpoint, const PeriodicEvalConfig& cfg,
+                                        int threads) {
+  const EvalProtocol protocol = eval_protocol(task, cfg);
   PolicyRunner policy(checkpoint, protocol.episodes(), threads);
   if (!cfg.sampler.empty() || cfg.inference_steps > 0)
     policy.set_sampler(cfg.sampler.empty() ? policy.config().sampler : cfg.sampler,

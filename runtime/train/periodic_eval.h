@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <string>
 
 #include "common/config.h"
@@ -38,8 +39,21 @@ struct PeriodicEvalConfig {
 
 const config::Table<PeriodicEvalConfig>& config_table(const PeriodicEvalConfig*);
 
+// The --eval-* flags of `loom train` and `loom study`: each given one replaces the config's value.
+struct PeriodicEvalOverrides {
+  std::optional<std::int64_t> every;
+  std::optional<int>          test_episodes, train_episodes, max_steps, inference_steps;
+  std::optional<std::string>  sampler;
+  // cfg with the given values, checked as a config (an error naming the --eval-* flags).
+  PeriodicEvalConfig applied_to(PeriodicEvalConfig cfg) const;
+};
+
+struct EvalProtocol;
 struct EvalResult;
 struct Task;
+
+// The task's protocol with cfg's episode counts and steps (seeds from the protocol).
+EvalProtocol eval_protocol(const Task& task, const PeriodicEvalConfig& cfg);
 
 // Evaluates a training checkpoint's EMA weights on the task's protocol with these settings (episode
 // counts and steps from cfg, seeds from the protocol's first test and train seeds).

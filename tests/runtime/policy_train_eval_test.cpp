@@ -195,7 +195,7 @@ TEST(PolicyEval, ScriptedRolloutsScoreAsTheRecordedDemos) {
           actions[static_cast<std::size_t>((e * 8 + k) * 2 + a)] = d.action[(s0 + t) * 2 + static_cast<std::size_t>(a)];
         }
     }
-  }};
+  }, /*bind=*/{}};
   const auto r = evaluate(pusht(), cfg, replay);
   EXPECT_LT(worst_agent, 1e-3);
   for (int e = 0; e < 6; ++e) {

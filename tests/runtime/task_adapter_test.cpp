@@ -233,7 +233,7 @@ TEST(TaskAdapter, SyntheticTaskTrainsResumesAndEvaluates) {
     for (std::size_t i = 0; i < actions.size() / 24; ++i)
       for (int k = 0; k < 8; ++k) std::copy_n(s.begin() + static_cast<std::ptrdiff_t>((i * 2 + 1) * 6), 3,
                                               actions.begin() + static_cast<std::ptrdiff_t>((i * 8 + k) * 3));
-  }};
+  }, /*bind=*/{}};
   const auto still = evaluate(task, task.protocol, hold);
   EXPECT_GT(trained_score, still.test_mean_score + 0.1);
 }
@@ -249,7 +249,7 @@ TEST(TaskAdapter, FailedEpisodesEndAndAreCounted) {
         for (int d = 0; d < 3; ++d)  // command the goal: every episode but env 0 (NaN from the start) reaches it
           actions[(i * 8 + static_cast<std::size_t>(k)) * 3 + static_cast<std::size_t>(d)] =
               i == 0 && call == 0 ? std::nanf("") : s[(i * 2 + 1) * 6 + 3 + static_cast<std::size_t>(d)];
-  }};
+  }, /*bind=*/{}};
   const auto r = evaluate(task, task.protocol, nan_for_env0);
   EXPECT_EQ(r.failed_episodes, 1);
   EXPECT_TRUE(r.episodes[0].failed);

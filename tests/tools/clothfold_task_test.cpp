@@ -13,6 +13,7 @@
 
 #include "envs/batch_env.h"
 #include "envs/cloth/cloth_config.h"
+#include "envs/cloth/cloth_expert.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
 #include "envs/dataset/hdf5_dataset.h"
@@ -165,6 +166,51 @@ TEST(ClothFoldTask, VariationIdsRebuildTheDatasetsCloth) {
   ASSERT_EQ(env_kp.size(), 18u);
   for (std::size_t k = 0; k < 18; ++k) EXPECT_EQ(env_kp[k], kp[k]) << "key-point value " << k;
   EXPECT_EQ(batch.buffers().field<float>("variation")[0], 0.0f);
+}
+
+// `loom eval --expert`: the scripted expert of the dataset on the protocol's episodes. Each
+// episode's score is what the expert reaches when driven by hand on an env built from the record
+// (the evaluation ids, the episode's env seed); every episode starts an evaluation variation.
+TEST(ClothFoldTask, ExpertEvaluationIsTheExpertDrivenByHandOnTheSameEpisodes) {
+  const fs::path dir = test::scratch_dir();
+  const auto     r   = run_loom({"eval", "--task", "clothfold", "--expert", "--dataset", tiny_demos().string(), "--seeds",
+                                 "100,201", "--episodes-per-seed", "2", "--max-steps", "10", "--quiet", "--out", dir.string()});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(test::slurp(dir / "eval.json"));
+  EXPECT_EQ(j.at("expert"), "gentle");
+  ASSERT_EQ(j.at("episodes").size(), 4u);
+
+  const auto reader = envs::DatasetReader::open(tiny_demos());
+  const auto rec    = runtime::task("clothfold").record_of(reader.info(), tiny_demos().string());
+  auto       cfg    = config::from_json<envs::cloth::ClothFoldConfig>(rec["env"], "env");
+  cfg.horizon        = 10;
+  cfg.variation_seed = rec["variation_seed"].get<std::uint64_t>();
+  cfg.variation_ids  = {16, 20};
+  cfg.variation_by_index = false;  // the id drawn from the env seed, as evaluation resets do
+  for (const auto& e : j.at("episodes")) {
+    envs::Batch<envs::cloth::ClothFold> batch(cfg, 1);
+    const std::uint64_t                 seed = e.at("seed").get<std::uint64_t>();
+    batch.reset_range(0, 1, std::span(&seed, 1));
+    envs::cloth::ClothFoldExpert expert(config::from_json<envs::cloth::ClothExpertConfig>(rec.at("expert"), "expert"));
+    expert.reset(batch.env(0));
+    std::vector<float> a(8);
+    for (int t = 0; t < 10; ++t) {
+      expert.act(batch.env(0), a);
+      batch.step_range(0, 1, a);
+    }
+    EXPECT_EQ(e.at("score").get<double>(), static_cast<double>(batch.buffers().field<float>("normalized_performance")[0]))
+        << "seed " << seed;
+    const double v = e.at("variation").get<double>();
+    EXPECT_TRUE(v >= 16 && v < 20) << v;
+  }
+
+  // Without a dataset, or with a sampler: one-line errors naming the flag.
+  const auto no_data = run_loom({"eval", "--task", "clothfold", "--expert"});
+  EXPECT_EQ(no_data.exit_code, 1);
+  EXPECT_NE(no_data.err.find("--expert needs --dataset"), std::string::npos) << no_data.err;
+  const auto sampler = run_loom({"eval", "--task", "clothfold", "--expert", "--dataset", tiny_demos().string(), "--sampler", "ddim"});
+  EXPECT_EQ(sampler.exit_code, 1);
+  EXPECT_NE(sampler.err.find("--sampler"), std::string::npos) << sampler.err;
 }
 
 // A dataset without the field the state regime reads: one line naming the file and the field.
