@@ -8,6 +8,7 @@
 #include "common/error.h"
 #include "common/presets.h"
 #include "models/limits.h"
+#include "models/vision/resnet18_gn.h"
 #include "ops/ops.h"
 
 namespace loom::models {
@@ -40,6 +41,9 @@ auto between(int lo, int hi) {
   return [lo, hi](int x) { return x >= lo && x <= hi; };
 }
 std::string range_text(int lo, int hi) { return fmt::format("in [{}, {}]", lo, hi); }
+// Smallest image crop: DP's 84-of-96 ratio on ClothFold's 32x32 images is 28 (any size runs; the
+// trunk's cells round up).
+constexpr int kMinCrop = 16;
 bool probability(float p) { return p >= 0.0f && p < 1.0f; }
 
 }  // namespace
@@ -58,8 +62,8 @@ const config::Table<ImageEncoderConfig>& config_table(const ImageEncoderConfig*)
     t.field("feature_dim", &C::feature_dim, "Linear width after the pooling")
         .check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.check([](const C& m, const std::string& sec) {
-      if (m.crop < 32 || m.crop > m.image_size)
-        fail("{}: field 'crop' must be in [32, image_size = {}], got {}", sec, m.image_size, m.crop);
+      if (m.crop < kMinCrop || m.crop > m.image_size)
+        fail("{}: field 'crop' must be in [{}, image_size = {}], got {}", sec, kMinCrop, m.image_size, m.crop);
     });
   });
 }
@@ -169,8 +173,8 @@ const config::Table<PolicyConfig>& config_table(const PolicyConfig*) {
                "in [1, horizon - n_obs_steps + 1]");
     t.field("action_dim", &C::action_dim).check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.field("obs_dim", &C::obs_dim, "low-dim state width").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
-    t.field("agent_dim", &C::agent_dim, "agent position width beside the image")
-        .check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("agent_dim", &C::agent_dim, "agent position width beside the image (0: images only)")
+        .check(between(0, kMaxWidth), range_text(0, kMaxWidth));
     t.field("image", &C::image, "image encoder (image and privileged regimes)");
     t.field("fusion", &C::fusion, "fusion block (privileged regime)");
     // Only the chosen backbone's section is written (the resolved config says what was built);
@@ -182,6 +186,16 @@ const config::Table<PolicyConfig>& config_table(const PolicyConfig*) {
     t.field("num_inference_steps", &C::num_inference_steps)
         .check([](const C& c, int n) { return n >= 1 && n <= c.scheduler.num_train_timesteps; },
                "in [1, num_train_timesteps]");
+    // DP's trunk halves the crop five times (rounding up): a crop of 32 or less ends in one cell,
+    // where the spatial softmax's keypoint is always that cell's centre, so its features would not
+    // depend on the image at all (ClothFold's 32x32 observations: its presets pool globally).
+    t.check([](const C& c, const std::string& sec) {
+      if (!c.uses_images() || c.image.pool != "spatial_softmax") return;
+      const auto [h, w] = resnet18_gn_feature_size({.width = c.image.width, .image_h = c.image.crop, .image_w = c.image.crop});
+      if (h * w == 1)
+        fail("{}.image: a {}x{} crop leaves a 1x1 feature map, where the spatial softmax ignores the image; use "
+             "pool \"global_avg\" or a crop of at least 33", sec, c.image.crop, c.image.crop);
+    });
     t.finish([](C& c) {
       c.unet.input_dim       = c.action_dim;
       c.unet.global_cond_dim = c.global_cond_dim();

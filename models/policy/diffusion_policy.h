@@ -40,8 +40,10 @@ namespace loom::models {
 struct ImageEncoderConfig {
   int         width       = 64;                 // ResNet-18 stem channels (stages x1, x2, x4, x8)
   int         image_size  = 96;                 // raw observation side (px)
-  int         crop        = 84;                 // random crop in training, centre crop at inference (px)
-  std::string pool        = "spatial_softmax";  // spatial_softmax (DP) | global_avg (the PyTorch peer)
+  int         crop        = 84;                 // random crop in training, centre crop at inference (px, >= 16)
+  // spatial_softmax (DP) | global_avg (the PyTorch peer; ClothFold's 32 px, where the trunk's map is
+  // 1x1 and a spatial softmax would not depend on the image: rejected there)
+  std::string pool        = "spatial_softmax";
   int         keypoints   = 32;                 // spatial-softmax keypoints
   int         feature_dim = 64;                 // Linear after the pooling, then ReLU
 };
@@ -84,7 +86,7 @@ struct PolicyConfig {
   int                  n_action_steps      = 8;        // actions executed per call (Ta)
   int                  action_dim          = 2;        // PushT: target x, y (px)
   int                  obs_dim             = 20;       // low-dim state: 9 keypoints + agent (px)
-  int                  agent_dim           = 2;        // agent position beside the image (px)
+  int                  agent_dim           = 2;        // agent position beside the image (px); 0: images only
   ImageEncoderConfig   image;                          // image and privileged regimes
   FusionConfig         fusion;                         // privileged regime
   CondUnet1dConfig     unet;                           // global_cond_dim() wide condition

@@ -20,8 +20,11 @@ struct ModalityEncoder {
   Tensor (*build)(const Scope&, const Fields&, const PolicyConfig&, std::int64_t batch);
 };
 
+// agent_dim 0: images only (DMfD's image actor), no agent_pos field.
 std::vector<ObsFieldSpec> image_fields(const PolicyConfig& c) {
-  return {{"image", ObsFieldSpec::Kind::image, c.image.crop}, {"agent_pos", ObsFieldSpec::Kind::vector, c.agent_dim}};
+  std::vector<ObsFieldSpec> f = {{"image", ObsFieldSpec::Kind::image, c.image.crop}};
+  if (c.agent_dim > 0) f.push_back({"agent_pos", ObsFieldSpec::Kind::vector, c.agent_dim});
+  return f;
 }
 std::vector<ObsFieldSpec> state_fields(const PolicyConfig& c) {
   return {{"state", ObsFieldSpec::Kind::vector, c.obs_dim}};
@@ -32,6 +35,7 @@ Tensor image_and_agent(const Fields& f, const PolicyConfig& c, std::int64_t batc
   const std::int64_t bt = batch * c.n_obs_steps;
   Tensor feat  = image_features(Scope(f.at("obs.image").graph(), "obs_encoder.obs_nets.image"), f.at("obs.image"),
                                 c.image);                                          // [B*To, F]
+  if (c.agent_dim == 0) return feat;
   Tensor agent = ops::reshape(f.at("obs.agent_pos"), {bt, c.agent_dim});           // [B*To, 2]
   return ops::concat({feat, agent}, 1);                                            // [B*To, F + 2]
 }

@@ -6,7 +6,10 @@
 // - "agent_pos": the two pickers' xyz (key-point values 12..17), the proprioception an image
 //   policy takes beside the image as DP's take the agent position;
 // - "action": 8-D, per picker [dx, dy, dz] in [-1, 1] (0.01 m per frame) and the pick flag.
-// Regimes other than state have no presets yet (issue 25), but read their fields from here.
+// Presets for the three regimes: configs/clothfold/train/ (README there).
+//
+// Videos (`loom eval --videos K`): the ClothFold renderer of the observation at the video's size
+// (--video-size, default 256), supersampled 2 x 2.
 //
 // Protocol: DMfD's eval_agent_five_seeds, seeds 100, 201, 302, 403, 504 x 20 episodes = 100, 100
 // env steps, score = the final step's normalized performance (equation 2); episode j of seed s
@@ -22,6 +25,7 @@
 // [0, u)}. Without one: the cpu preset and `loom demos`' defaults (seed 0, 1000 ids, 800 training).
 #include <algorithm>
 #include <array>
+#include <memory>
 #include <nlohmann/json.hpp>
 
 #include "common/error.h"
@@ -80,6 +84,14 @@ nlohmann::json record_of_dataset(const envs::DatasetInfo& info, const std::strin
   return r;
 }
 
+// The observation's camera and colours with a video's supersampling: 4 x 4 samples per pixel
+// matter at 32 px, where a pixel spans several particles; at a video's 128-256 px, 2 x 2 are
+// smooth and 4 times cheaper.
+std::shared_ptr<const envs::cloth::ClothRenderConfig> video_render_config(envs::cloth::ClothRenderConfig c) {
+  c.supersample = std::min(c.supersample, 2);
+  return std::make_shared<const envs::cloth::ClothRenderConfig>(c);
+}
+
 }  // namespace
 
 Task clothfold_task(const nlohmann::json& record) {
@@ -120,6 +132,38 @@ Task clothfold_task(const nlohmann::json& record) {
   };
   // A finished episode's env holds its pickers still with nothing picked (a failed env no longer simulates).
   t.idle_action = [](BatchedEnv&, int, std::span<float> action) { std::fill(action.begin(), action.end(), 0.0f); };
+  // Videos: the snapshot is the cloth and pickers, [dimx, dimy, pickers 6, x 3n]
+  // (floats: the frame is 8-bit anyway); the renderer is the observation's (same camera and
+  // colours) at the video's size. Picking shows as the cloth moving with a picker, so the
+  // action draws no marker.
+  t.snapshot = [](BatchedEnv& env, int i) {
+    auto* batch = dynamic_cast<BatchOf<ClothFold>*>(&env);
+    LOOM_CHECK(batch != nullptr, "clothfold task: videos need the task's own env batch");
+    const ClothFold&      e = batch->batch().env(i);
+    const Eigen::VectorXd x = e.positions();
+    std::vector<float>    s = {static_cast<float>(e.dimx()), static_cast<float>(e.dimy())};
+    for (const auto& p : e.pickers())
+      for (int k = 0; k < 3; ++k) s.push_back(static_cast<float>(p[k]));
+    for (Eigen::Index k = 0; k < x.size(); ++k) s.push_back(static_cast<float>(x[k]));
+    return s;
+  };
+  t.render = [render_cfg = video_render_config(rec.env.render), radius = rec.env.physics.picker_radius](
+                 std::span<const float> s, const float* /*action*/, int size, std::span<std::uint8_t> rgb) {
+    LOOM_CHECK(s.size() >= 8, "clothfold render: a snapshot of {} values", s.size());
+    const int dimx = static_cast<int>(s[0]), dimy = static_cast<int>(s[1]);
+    LOOM_CHECK(s.size() == 8 + 3 * static_cast<std::size_t>(dimx) * static_cast<std::size_t>(dimy),
+               "clothfold render: a snapshot of {} values for a {}x{} cloth", s.size(), dimx, dimy);
+    const std::vector<double>            x(s.begin() + 8, s.end());
+    const std::array<Eigen::Vector3d, 2> pickers = {Eigen::Vector3d(s[2], s[3], s[4]), Eigen::Vector3d(s[5], s[6], s[7])};
+    // One renderer (caches, z-buffer) per thread: videos render on several threads at once.
+    thread_local std::unique_ptr<envs::cloth::ClothRenderer> renderer;
+    thread_local const void*                                 renderer_of = nullptr;
+    if (renderer_of != render_cfg.get()) {
+      renderer    = std::make_unique<envs::cloth::ClothRenderer>(*render_cfg);
+      renderer_of = render_cfg.get();
+    }
+    renderer->render(dimx, dimy, x, pickers, radius, size, rgb);
+  };
   return t;
 }
 

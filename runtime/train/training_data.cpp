@@ -37,6 +37,18 @@ TrainingData load_training_data(const Task& task, const std::filesystem::path& d
   const auto   reader = envs::DatasetReader::open(dataset);
   const auto   inputs = training_inputs(policy);
   TrainingData data   = training_data(task, reader.read(demos, dataset_keys(task, inputs)), policy);
+  // An image size the encoder was not built for: named here, where the file is known (the
+  // feeder would only see a size).
+  for (const auto& f : models::obs_fields(policy)) {
+    if (f.kind != models::ObsFieldSpec::Kind::image) continue;
+    const auto& shape = data.fields.at(f.name).row_shape;
+    const auto& key   = task.input(f.name).dataset.front().key;
+    if (shape.size() != 3 || shape[0] != shape[1] || shape[2] != 3)
+      fail("{}: field '{}' must be [rows, S, S, 3] RGB images", dataset.string(), key);
+    if (shape[0] != policy.image.image_size)
+      fail("{}: field '{}' holds {}x{} images but the config's policy.image.image_size is {}", dataset.string(), key,
+           shape[0], shape[1], policy.image.image_size);
+  }
   if (normalize_on_all) {  // the vector inputs of every demo
     std::vector<std::string> vec;
     for (const auto& name : inputs)
