@@ -194,7 +194,7 @@ void run_eval(const EvalOptions& opts) {
     std::printf("train mean score %.3f  success %.1f%% (%d episodes)\n", r.train_mean_score, 100 * r.train_success_rate, o.train_episodes);
   std::printf("failed episodes %d (the env failed numerically; scored at their last good state, flagged per episode)\n",
               r.failed_episodes);
-  std::printf("evaluation took %.1f s\n", r.seconds);
+  std::printf("evaluation took %.1f s (policy %.1f s, env steps %.1f s)\n", r.seconds, r.policy_seconds, r.env_seconds);
   if (!opts.out.empty()) {
     std::filesystem::create_directories(opts.out);
     auto j          = r.to_json();

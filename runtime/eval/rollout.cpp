@@ -239,14 +239,18 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   std::unique_ptr<tbb::flow::function_node<std::uint64_t, tbb::flow::continue_msg>> rollout;
   rollout = std::make_unique<tbb::flow::function_node<std::uint64_t, tbb::flow::continue_msg>>(
       g, tbb::flow::serial, [&](std::uint64_t call) {
+        const auto tp = std::chrono::steady_clock::now();
         source.act(history, plan, call);
+        r.policy_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - tp).count();
         for (std::size_t k = 0; k < ta && step < protocol.max_steps; ++k, ++step) {
           for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
             const std::span<float> a(&act[i * ad], ad);
             if (done[i]) task.idle_action(*env, static_cast<int>(i), a);
             else std::copy_n(&plan[(i * ta + k) * ad], ad, a.begin());
           }
+          const auto te = std::chrono::steady_clock::now();
           env->step(act);
+          r.env_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - te).count();
           for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
             if (done[i]) continue;
             auto&        e = r.episodes[i];

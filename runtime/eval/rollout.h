@@ -62,6 +62,10 @@ struct EvalResult {
   double test_mean_score = 0, test_success_rate = 0, train_mean_score = 0, train_success_rate = 0;
   int    failed_episodes = 0;  // episodes whose env failed numerically (scored up to the failure)
   double seconds = 0;
+  // Where the time went (wall, s; printed, not in to_json: results stay byte-identical across
+  // runs): policy calls, batched env steps (with the observation render), and the rest (env
+  // creation and reset, the videos' tail).
+  double policy_seconds = 0, env_seconds = 0;
   bool   grouped = false;  // the protocol had seed groups: test_stats and the group columns are reported
   ScoreStats test_stats;        // every test episode (failed ones scored at their last good state)
   ScoreStats test_stats_ok;     // the test episodes that did not fail

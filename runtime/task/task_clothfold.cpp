@@ -6,7 +6,7 @@
 // - "agent_pos": the two pickers' xyz (key-point values 12..17), the proprioception an image
 //   policy takes beside the image as DP's take the agent position;
 // - "action": 8-D, per picker [dx, dy, dz] in [-1, 1] (0.01 m per frame) and the pick flag.
-// Presets for the three regimes: configs/clothfold/train/ (README there).
+// Presets for the three regimes: configs/clothfold/train/ (configs/README.md).
 //
 // Videos (`loom eval --videos K`): the ClothFold renderer of the observation at the video's size
 // (--video-size, default 256), supersampled 2 x 2.
@@ -155,12 +155,13 @@ Task clothfold_task(const nlohmann::json& record) {
                "clothfold render: a snapshot of {} values for a {}x{} cloth", s.size(), dimx, dimy);
     const std::vector<double>            x(s.begin() + 8, s.end());
     const std::array<Eigen::Vector3d, 2> pickers = {Eigen::Vector3d(s[2], s[3], s[4]), Eigen::Vector3d(s[5], s[6], s[7])};
-    // One renderer (caches, z-buffer) per thread: videos render on several threads at once.
-    thread_local std::unique_ptr<envs::cloth::ClothRenderer> renderer;
-    thread_local const void*                                 renderer_of = nullptr;
-    if (renderer_of != render_cfg.get()) {
+    // One renderer (caches, z-buffer) per thread: videos render on several threads at once. It
+    // holds its config, so another task's config cannot reuse the address it is keyed by.
+    thread_local std::unique_ptr<envs::cloth::ClothRenderer>         renderer;
+    thread_local std::shared_ptr<const envs::cloth::ClothRenderConfig> renderer_of;
+    if (renderer_of != render_cfg) {
       renderer    = std::make_unique<envs::cloth::ClothRenderer>(*render_cfg);
-      renderer_of = render_cfg.get();
+      renderer_of = render_cfg;
     }
     renderer->render(dimx, dimy, x, pickers, radius, size, rgb);
   };
