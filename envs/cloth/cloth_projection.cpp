@@ -37,6 +37,48 @@ bool normal(const Vec3& a, const Vec3& b, const Vec3& c, Vec3& n) {
   return true;
 }
 
+// Did particle p pass through triangle tr while every particle moved on a straight line from x0
+// to x1 (the frame's start to the state projected)? The times p is in the triangle's plane are
+// the roots of the triple product ((b - a) x (c - a)) . (p - a), a cubic in t (Bridson et al.
+// 2002); at one of them p must be inside the triangle (5 % tolerance for rounding at its edges).
+// The triple product is sampled at 8 points and each sign change bisected (two roots within one
+// eighth of the motion leave p on its side there: no crossing either way).
+// Why not the earlier shortcut (where the signed distance, interpolated linearly, was zero): a
+// triangle turning fast moves its plane past a particle 5-10 cm away, the shortcut took that for
+// a crossing, and the correction moved p and the triangle by up to 6 cm, into their stretch
+// springs: the runaways and mxstep failures of random actions (journal, twentieth session).
+template <class P0, class P1>
+bool passed_through(std::int32_t p, const std::array<std::int32_t, 3>& tr, const P0& x0, const P1& x1) {
+  const Vec3 p0 = x0(p), a0 = x0(tr[0]), b0 = x0(tr[1]), c0 = x0(tr[2]);
+  const Vec3 dp = Vec3(x1(p)) - p0, da = Vec3(x1(tr[0])) - a0, db = Vec3(x1(tr[1])) - b0, dc = Vec3(x1(tr[2])) - c0;
+  auto at = [&](double t, Vec3& xp, Vec3& xa, Vec3& xb, Vec3& xc) {
+    xp = p0 + t * dp, xa = a0 + t * da, xb = b0 + t * db, xc = c0 + t * dc;
+  };
+  auto g = [&](double t) {
+    Vec3 xp, xa, xb, xc;
+    at(t, xp, xa, xb, xc);
+    return (xb - xa).cross(xc - xa).dot(xp - xa);
+  };
+  constexpr int kSamples = 8;
+  double        t_lo = 0.0, g_lo = g(0.0);
+  for (int k = 1; k <= kSamples; ++k) {
+    const double t_hi = static_cast<double>(k) / kSamples, g_hi = g(t_hi);
+    if ((g_lo <= 0.0) != (g_hi <= 0.0) || g_hi == 0.0) {
+      double lo = t_lo, hi = t_hi, glo = g_lo;
+      for (int it = 0; it < 30; ++it) {
+        const double mid = 0.5 * (lo + hi), gm = g(mid);
+        if ((gm <= 0.0) == (glo <= 0.0)) lo = mid, glo = gm;
+        else hi = mid;
+      }
+      Vec3 xp, xa, xb, xc, w;
+      at(0.5 * (lo + hi), xp, xa, xb, xc);
+      if (barycentric(xp, xa, xb, xc, w) && inside(w, 0.05)) return true;
+    }
+    t_lo = t_hi, g_lo = g_hi;
+  }
+  return false;
+}
+
 }  // namespace
 
 ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, double spacing, const ProjectionConfig& cfg)
@@ -178,12 +220,9 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
       if (side * s >= (1.0 - 1e-6) * h_) continue;  // apart on its own side (rounding: not again)
       bool crossed = side * s < 0.0;
       if (crossed) {
-        // passed through the triangle, or around its edge? where the plane distance was zero,
-        // interpolated linearly over the frame, p must have been over the triangle
-        const double s0 = n0.dot(X0(pp) - X0(tr[0]));
-        const double f  = std::clamp(s0 / (s0 - s), 0.0, 1.0);
-        auto         mid = [&](std::int32_t q) -> Vec3 { return (1.0 - f) * X0(q) + f * X(q); };
-        if (!barycentric(mid(pp), mid(tr[0]), mid(tr[1]), mid(tr[2]), w) || !inside(w, 0.05)) continue;
+        // passed through the triangle, or around it (or the triangle turned about it)? Only a
+        // moment of the frame where p was in the triangle's plane and inside it is a crossing
+        if (!passed_through(pp, tr, X0, X)) continue;
         if (!barycentric(xp, xa, xb, xc, w)) continue;
         w = w.cwiseMax(0.0);
         w /= w.sum();

@@ -5,7 +5,10 @@
 // the check can fail.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
+
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include "envs/cloth/cloth_fold.h"
@@ -127,6 +130,52 @@ TEST(ClothProjection, KeepsACreaseFromClosingFlat) {
       }
     }
   }
+}
+
+// Random episode 10 of seed 8, step 6 (the twentieth session's trace): a steep triangle moving
+// fast past a particle 4.7 cm from its plane turns its plane past the particle, which goes round
+// it, not through it. Where the linearly interpolated plane distance was zero the particle's
+// foot on the plane was inside the triangle, so the former test called it a crossing and moved
+// particle and triangle 2.5 cm into their stretch springs (a runaway of 22 m/s followed). The
+// frame's positions are the trace's, the rest of the cloth far above; nothing may be corrected.
+TEST(ClothProjection, LeavesAParticleATurningTriangleSweptPast) {
+  constexpr int    dimx = 8, dimy = 24, n = dimx * dimy;
+  ClothPhysics     phys;
+  ClothModel       model{dimx, dimy, kSpacing, phys};
+  ProjectionConfig cfg;
+  ContactProjector projector{dimx, dimy, model.self_distance(), kSpacing, cfg};
+  auto             id = [](int c, int r) { return r * dimx + c; };
+  const std::array<int, 4> ps = {id(0, 23), id(4, 23), id(3, 23), id(4, 22)};  // p, then the triangle
+  const std::array<Eigen::Vector3d, 4> from = {Eigen::Vector3d(-0.365617, 0.004416, 0.009000),
+                                               Eigen::Vector3d(-0.294561, 0.025926, 0.067382),
+                                               Eigen::Vector3d(-0.310819, 0.007884, 0.059980),
+                                               Eigen::Vector3d(-0.285922, 0.025736, 0.044116)};
+  const std::array<Eigen::Vector3d, 4> to = {Eigen::Vector3d(-0.366584, 0.016807, 0.018355),
+                                             Eigen::Vector3d(-0.321447, 0.025045, 0.049806),
+                                             Eigen::Vector3d(-0.305982, 0.009030, 0.061198),
+                                             Eigen::Vector3d(-0.308823, 0.021967, 0.028568)};
+  Eigen::VectorXd x0 = model.flat_positions(1.0);
+  Eigen::VectorXd y  = Eigen::VectorXd::Zero(6 * n);
+  for (int k = 0; k < 4; ++k) {
+    x0.segment<3>(3 * ps[k])      = from[k];
+    y.segment<3>(3 * (n + ps[k])) = (to[k] - from[k]) / 0.01;  // the frame's motion, 1.5-3.6 m/s
+  }
+  model.build_self_pairs(x0, 0.1);
+  projector.begin_frame(x0, y.tail(3 * n), 0.01, model.self_pairs());
+  y.head(3 * n) = x0;
+  for (int k = 0; k < 4; ++k) y.segment<3>(3 * ps[k]) = to[k];
+  // the particle is on the other side of the triangle's plane now (the triangle keeps its sides as
+  // it turns over, as the projection's do), 4 cm from it
+  const Eigen::Vector3d n0 = (from[2] - from[1]).cross(from[3] - from[1]).normalized();
+  Eigen::Vector3d       nr = (to[2] - to[1]).cross(to[3] - to[1]).normalized();
+  if (nr.dot(n0) < 0.0) nr = -nr;
+  ASSERT_LT(n0.dot(from[0] - from[1]) * nr.dot(to[0] - to[1]), 0.0);
+  ASSERT_GT(std::abs(nr.dot(to[0] - to[1])), 0.04);
+  const Eigen::VectorXd before = y;
+  std::vector<std::uint8_t> fixed(n, 0);
+  const ProjectionStats st = projector.project(y, fixed);
+  EXPECT_EQ(st.crossings, 0);
+  EXPECT_EQ(y, before);
 }
 
 TEST(ClothProjection, LiftsParticlesToTheFloorButNotHeldOnes) {
