@@ -237,12 +237,30 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
         if (fixed[static_cast<std::size_t>(q)]) return 0.0;
         return x[3 * q + 1] <= cfg_.floor_min && sign * dir * nr.y() < 0.0 ? 0.0 : 1.0;
       };
-      const double wp = weight(pp, 1.0);
-      Vec3         wt;
+      double wp = weight(pp, 1.0);
+      Vec3   wt;
       for (int k = 0; k < 3; ++k) wt[k] = weight(tr[static_cast<std::size_t>(k)], -1.0);
-      const double den = wp + (wt.array() * w.array().square()).sum();
+      double den = wp + (wt.array() * w.array().square()).sum();
       if (!(den > 0.0)) continue;  // everything involved is held
-      const double lam = dir / den;
+      double lam = dir / den;
+      // nor one the correction itself would push below the floor: with a held particle over a
+      // layer on the ground, the one free corner took the whole correction (dir / w, 7 mm and
+      // more), the floor lifted it back, and the two fought in every CVODE step (random episode
+      // 44 of seed 8: mxstep). Such a correction is left to the others, or not made.
+      for (int pass = 0; pass < 4; ++pass) {
+        bool dropped = false;
+        if (wp > 0.0 && lam * nr.y() < 0.0 && x[3 * pp + 1] + lam * nr.y() < cfg_.floor_min) wp = 0.0, dropped = true;
+        for (int k = 0; k < 3; ++k) {
+          const auto   q  = tr[static_cast<std::size_t>(k)];
+          const double dy = -w[k] * lam * nr.y();
+          if (wt[k] > 0.0 && dy < 0.0 && x[3 * q + 1] + dy < cfg_.floor_min) wt[k] = 0.0, dropped = true;
+        }
+        if (!dropped) break;
+        den = wp + (wt.array() * w.array().square()).sum();
+        if (!(den > 0.0)) break;
+        lam = dir / den;
+      }
+      if (!(den > 0.0)) continue;  // only the held and the floor could make room: none is made
       X(pp) += wp * lam * nr;
       for (int k = 0; k < 3; ++k) X(tr[static_cast<std::size_t>(k)]) -= wt[k] * w[k] * lam * nr;
       const double vn = nr.dot(V(pp) - w[0] * V(tr[0]) - w[1] * V(tr[1]) - w[2] * V(tr[2]));

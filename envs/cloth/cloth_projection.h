@@ -9,11 +9,12 @@
 // cloth simulators (Bridson et al. 2002; FleX's own position-level collision pass) instead repair
 // the state after the step. Here, after every integrator step (CVODE's projection hook):
 //   1. vertex-triangle pairs, the candidates found once per frame near the frame's start
-//      positions: a particle whose signed distance to a triangle's plane changed sign while it passed
-//      through the triangle (a crossing), or that is closer than `thickness` on its own side, is
-//      moved back to `thickness` on the side it started the frame on; the triangle's particles
-//      take the opposite share (equal masses, barycentric weights), and the approaching part of
-//      the relative normal velocity is removed (an inelastic impulse);
+//      positions: a particle that passed through a triangle (a crossing: at a root of the triple
+//      product over straight-line motion from the frame's start it was inside the triangle), or
+//      that is closer than `thickness` on its own side, is moved back to `thickness` on the side it
+//      started the frame on; the triangle's particles take the opposite share (equal masses,
+//      barycentric weights; none that the share would push below the floor), and the approaching
+//      part of the relative normal velocity is removed (an inelastic impulse);
 //   2. creases: two particles within `exclude` cells of each other in the rest grid (left out of
 //      step 1) nearer than `crease` self distances are pushed apart to it, their approaching
 //      velocity removed. A cell folded flat over its neighbour crosses it along the diagonals

@@ -178,6 +178,44 @@ TEST(ClothProjection, LeavesAParticleATurningTriangleSweptPast) {
   EXPECT_EQ(y, before);
 }
 
+// A picker holding a particle 3 mm over a layer lying on the floor (thickness 5 mm): only the
+// layer could make room, and only by going into the floor. The projection used to push the
+// layer's corners down by the whole shortfall over their barycentric weights, and the floor
+// lifted them back, in every CVODE step (random episode 44 of seed 8: mxstep). Now the layer
+// on the floor is left where it is (the two layers keep their order).
+TEST(ClothProjection, DoesNotPushALayerIntoTheFloorUnderAHeldParticle) {
+  constexpr int    dimx = 8, dimy = 10, n = dimx * dimy;
+  ClothPhysics     phys;
+  ClothModel       model{dimx, dimy, kSpacing, phys};
+  ProjectionConfig cfg;
+  ContactProjector projector{dimx, dimy, model.self_distance(), kSpacing, cfg};
+  const double     bottom = cfg.floor_min + 1e-6;  // resting on the floor (within rounding)
+  Eigen::VectorXd  x0     = laid_fold(dimx, dimy, bottom, 0.012);  // apart by more than thickness and crease
+  const int        p      = 7 * dimx + 3;  // top layer, pressed down over a bottom cell's interior
+  x0[3 * p] += 0.3 * kSpacing;
+  x0[3 * p + 1] = bottom + 0.6 * projector.thickness();
+  x0[3 * p + 2] += 0.2 * kSpacing;
+  Eigen::VectorXd y = Eigen::VectorXd::Zero(6 * n);
+  y.head(3 * n)     = x0;
+  model.build_self_pairs(x0, 0.5 * model.self_distance());
+  projector.begin_frame(x0, y.tail(3 * n), 0.01, model.self_pairs());
+  std::vector<std::uint8_t> fixed(n, 0);
+  fixed[static_cast<std::size_t>(p)] = 1;
+  const Eigen::VectorXd before = y;
+  const ProjectionStats st     = projector.project(y, fixed);
+  EXPECT_EQ(st.floor, 0);
+  const int bottom_n = dimx * (dimy / 2);  // rows [0, dimy / 2)
+  EXPECT_EQ(y.head(3 * bottom_n), before.head(3 * bottom_n));
+  EXPECT_EQ(y.segment(3 * n, 3 * bottom_n), before.segment(3 * n, 3 * bottom_n));
+  // a free particle there is lifted to the thickness instead (the layer stays on the floor)
+  fixed[static_cast<std::size_t>(p)] = 0;
+  const ProjectionStats free = projector.project(y, fixed);
+  EXPECT_GE(free.proximity, 1);
+  EXPECT_EQ(free.floor, 0);
+  EXPECT_GT(y[3 * p + 1], bottom + 0.99 * projector.thickness());
+  EXPECT_GE(lowest(y.head(3 * n)), cfg.floor_min);
+}
+
 TEST(ClothProjection, LiftsParticlesToTheFloorButNotHeldOnes) {
   FoldFrame f;
   const int n    = f.dimx * f.dimy;
