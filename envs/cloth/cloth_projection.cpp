@@ -37,6 +37,48 @@ bool normal(const Vec3& a, const Vec3& b, const Vec3& c, Vec3& n) {
   return true;
 }
 
+// Did particle p pass through triangle tr while every particle moved on a straight line from x0
+// to x1 (the frame's start to the state projected)? The times p is in the triangle's plane are
+// the roots of the triple product ((b - a) x (c - a)) . (p - a), a cubic in t (Bridson et al.
+// 2002); at one of them p must be inside the triangle (5 % tolerance for rounding at its edges).
+// The triple product is sampled at 8 points and each sign change bisected (two roots within one
+// eighth of the motion leave p on its side there: no crossing either way).
+// Why not the earlier shortcut (where the signed distance, interpolated linearly, was zero): a
+// triangle turning fast moves its plane past a particle 5-10 cm away, the shortcut took that for
+// a crossing, and the correction moved p and the triangle by up to 6 cm, into their stretch
+// springs: the runaways and mxstep failures of random actions (journal, twentieth session).
+template <class P0, class P1>
+bool passed_through(std::int32_t p, const std::array<std::int32_t, 3>& tr, const P0& x0, const P1& x1) {
+  const Vec3 p0 = x0(p), a0 = x0(tr[0]), b0 = x0(tr[1]), c0 = x0(tr[2]);
+  const Vec3 dp = Vec3(x1(p)) - p0, da = Vec3(x1(tr[0])) - a0, db = Vec3(x1(tr[1])) - b0, dc = Vec3(x1(tr[2])) - c0;
+  auto at = [&](double t, Vec3& xp, Vec3& xa, Vec3& xb, Vec3& xc) {
+    xp = p0 + t * dp, xa = a0 + t * da, xb = b0 + t * db, xc = c0 + t * dc;
+  };
+  auto g = [&](double t) {
+    Vec3 xp, xa, xb, xc;
+    at(t, xp, xa, xb, xc);
+    return (xb - xa).cross(xc - xa).dot(xp - xa);
+  };
+  constexpr int kSamples = 8;
+  double        t_lo = 0.0, g_lo = g(0.0);
+  for (int k = 1; k <= kSamples; ++k) {
+    const double t_hi = static_cast<double>(k) / kSamples, g_hi = g(t_hi);
+    if ((g_lo <= 0.0) != (g_hi <= 0.0) || g_hi == 0.0) {
+      double lo = t_lo, hi = t_hi, glo = g_lo;
+      for (int it = 0; it < 30; ++it) {
+        const double mid = 0.5 * (lo + hi), gm = g(mid);
+        if ((gm <= 0.0) == (glo <= 0.0)) lo = mid, glo = gm;
+        else hi = mid;
+      }
+      Vec3 xp, xa, xb, xc, w;
+      at(0.5 * (lo + hi), xp, xa, xb, xc);
+      if (barycentric(xp, xa, xb, xc, w) && inside(w, 0.05)) return true;
+    }
+    t_lo = t_hi, g_lo = g_hi;
+  }
+  return false;
+}
+
 }  // namespace
 
 ContactProjector::ContactProjector(int dimx, int dimy, double self_distance, double spacing, const ProjectionConfig& cfg)
@@ -178,12 +220,9 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
       if (side * s >= (1.0 - 1e-6) * h_) continue;  // apart on its own side (rounding: not again)
       bool crossed = side * s < 0.0;
       if (crossed) {
-        // passed through the triangle, or around its edge? where the plane distance was zero,
-        // interpolated linearly over the frame, p must have been over the triangle
-        const double s0 = n0.dot(X0(pp) - X0(tr[0]));
-        const double f  = std::clamp(s0 / (s0 - s), 0.0, 1.0);
-        auto         mid = [&](std::int32_t q) -> Vec3 { return (1.0 - f) * X0(q) + f * X(q); };
-        if (!barycentric(mid(pp), mid(tr[0]), mid(tr[1]), mid(tr[2]), w) || !inside(w, 0.05)) continue;
+        // passed through the triangle, or around it (or the triangle turned about it)? Only a
+        // moment of the frame where p was in the triangle's plane and inside it is a crossing
+        if (!passed_through(pp, tr, X0, X)) continue;
         if (!barycentric(xp, xa, xb, xc, w)) continue;
         w = w.cwiseMax(0.0);
         w /= w.sum();
@@ -198,12 +237,30 @@ ProjectionStats ContactProjector::project(Eigen::Ref<Eigen::VectorXd> y, std::sp
         if (fixed[static_cast<std::size_t>(q)]) return 0.0;
         return x[3 * q + 1] <= cfg_.floor_min && sign * dir * nr.y() < 0.0 ? 0.0 : 1.0;
       };
-      const double wp = weight(pp, 1.0);
-      Vec3         wt;
+      double wp = weight(pp, 1.0);
+      Vec3   wt;
       for (int k = 0; k < 3; ++k) wt[k] = weight(tr[static_cast<std::size_t>(k)], -1.0);
-      const double den = wp + (wt.array() * w.array().square()).sum();
+      double den = wp + (wt.array() * w.array().square()).sum();
       if (!(den > 0.0)) continue;  // everything involved is held
-      const double lam = dir / den;
+      double lam = dir / den;
+      // nor one the correction itself would push below the floor: with a held particle over a
+      // layer on the ground, the one free corner took the whole correction (dir / w, 7 mm and
+      // more), the floor lifted it back, and the two fought in every CVODE step (random episode
+      // 44 of seed 8: mxstep). Such a correction is left to the others, or not made.
+      for (int pass = 0; pass < 4; ++pass) {
+        bool dropped = false;
+        if (wp > 0.0 && lam * nr.y() < 0.0 && x[3 * pp + 1] + lam * nr.y() < cfg_.floor_min) wp = 0.0, dropped = true;
+        for (int k = 0; k < 3; ++k) {
+          const auto   q  = tr[static_cast<std::size_t>(k)];
+          const double dy = -w[k] * lam * nr.y();
+          if (wt[k] > 0.0 && dy < 0.0 && x[3 * q + 1] + dy < cfg_.floor_min) wt[k] = 0.0, dropped = true;
+        }
+        if (!dropped) break;
+        den = wp + (wt.array() * w.array().square()).sum();
+        if (!(den > 0.0)) break;
+        lam = dir / den;
+      }
+      if (!(den > 0.0)) continue;  // only the held and the floor could make room: none is made
       X(pp) += wp * lam * nr;
       for (int k = 0; k < 3; ++k) X(tr[static_cast<std::size_t>(k)]) -= wt[k] * w[k] * lam * nr;
       const double vn = nr.dot(V(pp) - w[0] * V(tr[0]) - w[1] * V(tr[1]) - w[2] * V(tr[2]));
