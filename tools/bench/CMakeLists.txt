@@ -22,3 +22,6 @@ add_executable(loom_cloth_bench cloth_bench.cpp)
 target_link_libraries(loom_cloth_bench PRIVATE loom_cloth loom_envs loom_warnings)
 add_executable(loom_cloth_cholmod_bench cholmod_bench.cpp)
 target_link_libraries(loom_cloth_cholmod_bench PRIVATE loom_cloth SuiteSparse::cholmod OpenBLAS::openblas loom_warnings)
+# A trained state policy's open-loop actions on recorded demos against the demos' own.
+add_executable(loom_policy_open_loop policy_open_loop.cpp)
+target_link_libraries(loom_policy_open_loop PRIVATE loom_runtime loom_envs loom_dataset loom_warnings)
