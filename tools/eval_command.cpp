@@ -182,7 +182,7 @@ void run_eval(const EvalOptions& opts) {
   std::optional<runtime::PolicyRunner> policy;
   runtime::EvalResult                  r;
   if (opts.expert) {
-    spdlog::info("evaluating task {}'s scripted expert ({}) on {} episodes of {}", task.name, task.expert().name, n,
+    spdlog::info("evaluating task {}'s scripted expert ({}) on {} episodes of {}", task.name, task.expert_name, n,
                  opts.dataset);
     r = runtime::evaluate_expert(task, protocol, cfg);
   } else {
@@ -232,7 +232,7 @@ void run_eval(const EvalOptions& opts) {
       j["sampler"]         = policy->config().sampler;
       j["inference_steps"] = policy->config().num_inference_steps;
     } else {
-      j["expert"]  = task.expert().name;
+      j["expert"]  = task.expert_name;
       j["dataset"] = opts.dataset;
     }
     if (o.videos > 0) {

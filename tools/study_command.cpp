@@ -83,6 +83,8 @@ RunFn add_study_command(CLI::App& root) {
   cmd->add_option("--demos", opt->demos, "Comma-separated demonstration counts (first N demos)")->capture_default_str();
   cmd->add_option("--seeds", opt->seeds, "Comma-separated training seeds")->capture_default_str();
   cmd->add_option("--config", c.config, "Preset (cpu, paper, or a full name under the task's configs/<task>/) or a JSON file with 'policy' and 'train'")->capture_default_str();
+  cmd->add_option("--backbone", c.backbone, "Diffusion backbone of every run (unet, transformer; default: the task's, "
+                  "clothfold transformer, pusht unet)")->check(CLI::IsMember({"unet", "transformer"}));
   cmd->add_option("--set", c.sets, "Override one config value, KEY.PATH=VALUE (JSON, else a string), e.g. policy.sampler=ddim; repeatable "
                   "(then each --eval-* flag given replaces that value of train.eval)")->allow_extra_args(false);
   cmd->add_option("--steps", c.steps, "Optimizer steps per run (overrides the config)")->check(CLI::Range(int64_t{1}, int64_t{100000000}));

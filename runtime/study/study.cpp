@@ -41,7 +41,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   std::vector<std::pair<models::PolicyConfig, TrainConfig>> configs;
   nlohmann::json                                            evals = nlohmann::json::object();
   for (const auto& regime : cfg.regimes) {
-    auto [policy, train] = resolve_train_config(cfg.config, regime, "", cfg.sets, task.presets);
+    auto [policy, train] = resolve_train_config(cfg.config, regime, cfg.backbone, cfg.sets, task.presets);
     if (policy.regime != regime) fail("--regimes {}: the config's policy regime is {}", regime, policy.regime);
     if (cfg.steps) train.steps = *cfg.steps;
     if (cfg.batch) train.batch_size = *cfg.batch;
@@ -52,7 +52,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
     configs.emplace_back(policy, train);
   }
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
-                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
+                          {"seeds", cfg.seeds}, {"config", cfg.config},   {"backbone", cfg.backbone}, {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
                           {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", evals}, {"dataset", cfg.dataset.string()}};
   write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
 
@@ -61,7 +61,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
     const PeriodicEvalConfig& e = configs.front().second.eval;
     spdlog::info("the scripted expert on the {} evaluation episodes", e.test_episodes + e.train_episodes);
     auto j = evaluate_expert(task, eval_protocol(task, e)).to_json();
-    j["expert"]   = task.expert().name;
+    j["expert"]   = task.expert_name;
     j["settings"] = e.to_json();
     fs::create_directories(cfg.out / "expert");
     write_file_atomically(cfg.out / "expert" / "eval.json", j.dump(2) + "\n");

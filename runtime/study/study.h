@@ -25,6 +25,7 @@ struct StudyConfig {
   std::vector<std::int64_t>  demos   = {10, 25, 50, 90, 206};  // first-N demonstration counts
   std::vector<std::uint64_t> seeds   = {0, 1, 2};
   std::string                config  = "cpu";  // preset or JSON file (runtime/train/run_config.h)
+  std::string                backbone;         // "unet" | "transformer"; empty: the task's default (presets)
   std::vector<std::string>   sets;             // --set assignments on it (each run's config.json has the result)
   // Overrides of the config's train section; unset = the config's.
   std::optional<std::int64_t> steps;         // optimizer steps per run

@@ -104,11 +104,11 @@ struct Task {
   // made with), the ceiling every policy of the task is compared with on the same episodes:
   // `begin` after the batch's reset, then `act` writes [N, action_dim] from the envs' own state.
   struct Expert {
-    std::string                                                     name;
     std::function<void(BatchedEnv& env)>                            begin;
     std::function<void(BatchedEnv& env, std::span<float> actions)> act;
   };
-  std::function<Expert()> expert;  // null: the task has no scripted expert
+  std::function<Expert()> expert;       // null: the task has no scripted expert
+  std::string             expert_name;  // the expert's config name (reports and records)
 
   const PolicyInput& input(const std::string& name) const;  // an error naming the task otherwise
   bool               has_input(const std::string& name) const;

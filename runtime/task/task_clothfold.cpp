@@ -139,10 +139,10 @@ Task clothfold_task(const nlohmann::json& record) {
     c.variation_ids      = rec.eval_ids;
     return std::make_unique<BatchOf<ClothFold>>(c, n);
   };
-  t.expert = [rec] {
+  t.expert_name = rec.expert.name;
+  t.expert      = [rec] {
     auto experts = std::make_shared<std::vector<ClothFoldExpert>>();
     return Task::Expert{
-        .name  = rec.expert.name,
         .begin =
             [rec, experts](BatchedEnv& env) {
               auto& batch = dynamic_cast<BatchOf<ClothFold>&>(env).batch();

@@ -138,6 +138,17 @@ TEST(StudyCli, RunsSkipsResumesAndReports) {
   const auto b = run_loom(bad);
   EXPECT_EQ(b.exit_code, 1);
   EXPECT_NE(b.err.find("--demos: 'x' is not an integer"), std::string::npos) << b.err;
+
+  // --backbone reaches every run's config: one the config does not have is refused before any run.
+  auto other = args;
+  other.insert(other.end(), {"--backbone", "transformer"});
+  other[other.size() - 5] = (dir / "study_transformer").string();  // --out
+  ASSERT_EQ(other[other.size() - 6], "--out");
+  const auto t = run_loom(other);
+  EXPECT_EQ(t.exit_code, 1);
+  EXPECT_NE(t.err.find("--backbone transformer but the config"), std::string::npos) << t.err;
+  EXPECT_FALSE(fs::exists(dir / "study_transformer" / "state"));
+  EXPECT_EQ(nlohmann::json::parse(test::slurp(out / "study.json")).at("backbone"), "");
 }
 
 }  // namespace
