@@ -187,6 +187,17 @@ struct Field {
   std::function<Json(const S&)>                                     write;
   std::vector<std::function<void(const S&, const std::string& section)>> checks;
   std::function<bool(const S&)>                                     written;  // empty: always
+  bool settable = false;  // `--set` may name it while unwritten (written_unless_default)
+};
+
+// True while with_sets writes the config an assignment applies to: fields declared
+// written_unless_default are written then even at their default, so `--set` can name them.
+inline thread_local bool writing_for_set = false;
+struct WritingForSet {
+  WritingForSet() { writing_for_set = true; }
+  ~WritingForSet() { writing_for_set = false; }
+  WritingForSet(const WritingForSet&)            = delete;
+  WritingForSet& operator=(const WritingForSet&) = delete;
 };
 
 // Adds checks and options to the field just declared.
@@ -209,6 +220,14 @@ class FieldBuilder {
   // Written only when pred(struct) holds (still read when present).
   FieldBuilder& write_if(std::function<bool(const S&)> pred) {
     f_.written = std::move(pred);
+    return *this;
+  }
+  // Written only when its value is not a default-constructed struct's, so a key added to a struct
+  // leaves every config, dataset and checkpoint made without it byte for byte as before; still
+  // read when present, and `--set` may name it (with_sets writes it).
+  FieldBuilder& written_unless_default() {
+    f_.written  = [m = m_](const S& s) { return !(s.*m == S{}.*m); };
+    f_.settable = true;
     return *this;
   }
 
@@ -259,7 +278,7 @@ class Table {
   Json write(const S& s) const {
     Json j = Json::object();
     for (const auto& f : fields_)
-      if (!f.written || f.written(s)) j[f.name] = f.write(s);
+      if (!f.written || f.written(s) || (f.settable && writing_for_set)) j[f.name] = f.write(s);
     return j;
   }
   const std::vector<Field<S>>& fields() const { return fields_; }

@@ -30,7 +30,11 @@ template <HasTable T>
 T with_sets(const T& v, const std::vector<std::string>& sets) {
   T out = v;
   for (const auto& s : sets) {
-    Json j = to_json(out);
+    Json j;
+    {  // with the keys written only off their defaults (written_unless_default), so --set can name them
+      const WritingForSet all_keys;
+      j = to_json(out);
+    }
     apply_set(j, s);
     try {
       out = from_json<T>(j, "");  // the message names the key path

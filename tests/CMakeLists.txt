@@ -79,6 +79,7 @@ loom_add_test(demos_cli_test SOURCES tools/demos_cli_test.cpp LIBS loom_common l
 loom_add_test(clothfold_task_test SOURCES tools/clothfold_task_test.cpp LIBS loom_runtime loom_envs loom_dataset nlohmann_json::nlohmann_json)
 loom_add_test(clothfold_regimes_test SOURCES tools/clothfold_regimes_test.cpp LIBS loom_runtime loom_envs loom_dataset
               nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_videoio)
+loom_add_test(clothfold_grid_test SOURCES tools/clothfold_grid_test.cpp LIBS loom_cloth loom_dataset nlohmann_json::nlohmann_json)
 loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(runtime_task_adapter_test SOURCES runtime/task_adapter_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(runtime_train_step_test SOURCES runtime/train_step_test.cpp LIBS loom_runtime)

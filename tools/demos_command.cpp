@@ -21,7 +21,9 @@
 // Per demo (L = horizon rows): actions [L, 8] (as executed, noise included); obs/key_point [L, 18],
 // obs/image [L, S, S, 3] (--images S, default 32 as DMfD; 0: none), obs/particles [L, P, 3]
 // (--particles all: every particle, P = the resolution's largest cloth, rows past dimx * dimy
-// zero, the env's privileged field) and obs/cloth_dims [L, 2] (dimx, dimy) are the observations
+// zero, the env's privileged field), obs/cloth_dims [L, 2] (dimx, dimy) and, with --particle-grid
+// K, obs/particle_grid [L, 3 K K] (a K x K subsample of the cloth, corners = its corners: the env's
+// particle_grid field, envs/cloth/cloth_fold.h) are the observations
 // *before* each action; rewards, performance and normalized_performance [L, 1] are the values
 // *after* it; variation [L, 1] the variation id. The demo's seed attribute is its training
 // variation index (reset(seed) with variation_by_index).
@@ -61,6 +63,7 @@ struct DemosOptions {
   std::vector<std::string> sets;
   std::optional<int> images;        // image side (px); unset: the config's, or 32 when that is 0 (presets)
   std::string   particles = "all";  // all | none
+  std::optional<int> particle_grid;  // K: obs/particle_grid [3 K K]; 0: none; unset: the config's (presets: 0)
   std::vector<std::int64_t> subsets;  // empty: the study's counts up to D
   int           episodes = 800, variations = 1000, per_variation = 8, envs = 4, max_attempts = 5, horizon = 0;
   double        action_noise = 0.0;
@@ -104,6 +107,13 @@ void run_demos(const DemosOptions& o) {
   else if (cfg.image_size == 0) cfg.image_size = 32;  // DMfD's 32x32
   if (o.horizon > 0) cfg.horizon = o.horizon;  // shorter episodes (tests); the expert's phase 4 still starts at step 90
   cfg.privileged = true;                       // cloth_dims always; particles unless --particles none
+  if (o.particle_grid) {
+    if (*o.particle_grid != 0 && (*o.particle_grid < 2 || *o.particle_grid > cfg.max_grid_side()))
+      fail("--particle-grid {}: must be 0 (none) or in [2, {}], the side of the smallest cloth at resolution {}",
+           *o.particle_grid, cfg.max_grid_side(), cfg.resolution);
+    cfg.particle_grid = *o.particle_grid;
+  }
+  const int grid_k = cfg.particle_grid;
   cfg.eval = false;
   cfg.variation_by_index = true;               // reset(k) starts training id k
   spdlog::info("demos: generating training variations [0, {}) of {} ({}) from seed {}", used, o.variations, cfg.resolution, o.seed);
@@ -123,12 +133,13 @@ void run_demos(const DemosOptions& o) {
   const int k_kp = buf.spec().field_index("key_point"), k_img = buf.spec().field_index("image");
   const int k_pf = buf.spec().field_index("performance"), k_np = buf.spec().field_index("normalized_performance");
   const int k_var = buf.spec().field_index("variation"), k_dims = buf.spec().field_index("cloth_dims");
-  const int k_part = buf.spec().field_index("particles");
+  const int k_part = buf.spec().field_index("particles"), k_grid = buf.spec().field_index("particle_grid");
   const int         S = cfg.image_size;
   const std::size_t img_bytes = S > 0 ? static_cast<std::size_t>(S) * S * 3 : 0;
   const bool        keep_particles = o.particles == "all";
   const int         P = cfg.max_particles();
   const std::size_t part_n = keep_particles ? static_cast<std::size_t>(P) * 3 : 0;
+  const std::size_t grid_n = static_cast<std::size_t>(3 * grid_k * grid_k);
   const Rng         noise_root = Rng(o.seed).split("demos/action_noise");
 
   std::vector<envs::Episode> done(static_cast<std::size_t>(o.episodes));
@@ -152,7 +163,7 @@ void run_demos(const DemosOptions& o) {
       for (int e = 0; e < n_env; ++e) experts[static_cast<std::size_t>(e)].reset(batch.env(e));
       const auto rows_n = static_cast<std::size_t>(m) * H;
       std::vector<float> kp(rows_n * 18), act(rows_n * 8), rew(rows_n), perf(rows_n), norm(rows_n), var(rows_n), dims(rows_n * 2);
-      std::vector<float>        part(rows_n * part_n);
+      std::vector<float>        part(rows_n * part_n), grid(rows_n * grid_n);
       std::vector<std::uint8_t> img(rows_n * img_bytes);
       std::vector<float>        actions(static_cast<std::size_t>(n_env) * 8, 0.0f);
       std::vector<char>         failed(static_cast<std::size_t>(n_env), 0);
@@ -162,6 +173,7 @@ void run_demos(const DemosOptions& o) {
           std::copy_n(buf.field<float>(k_kp).data() + 18 * e, 18, kp.data() + 18 * r);
           std::copy_n(buf.field<float>(k_dims).data() + 2 * e, 2, dims.data() + 2 * r);
           if (part_n) std::copy_n(buf.field<float>(k_part).data() + part_n * static_cast<std::size_t>(e), part_n, part.data() + part_n * r);
+          if (grid_n) std::copy_n(buf.field<float>(k_grid).data() + grid_n * static_cast<std::size_t>(e), grid_n, grid.data() + grid_n * r);
           if (img_bytes) std::copy_n(buf.field<std::uint8_t>(k_img).data() + img_bytes * e, img_bytes, img.data() + img_bytes * r);
           const auto a = std::span<float>(actions).subspan(8 * static_cast<std::size_t>(e), 8);
           experts[static_cast<std::size_t>(e)].act(batch.env(e), a);
@@ -207,6 +219,7 @@ void run_demos(const DemosOptions& o) {
         ep.arrays["obs/key_point"]          = envs::Array::f32({H, 18}, rows(kp, 18));
         ep.arrays["obs/cloth_dims"]         = envs::Array::f32({H, 2}, rows(dims, 2));
         if (part_n) ep.arrays["obs/particles"] = envs::Array::f32({H, P, 3}, rows(part, part_n));
+        if (grid_n) ep.arrays["obs/particle_grid"] = envs::Array::f32({H, static_cast<std::int64_t>(grid_n)}, rows(grid, grid_n));
         ep.arrays["rewards"]                = envs::Array::f32({H, 1}, rows(rew, 1));
         ep.arrays["performance"]            = envs::Array::f32({H, 1}, rows(perf, 1));
         ep.arrays["normalized_performance"] = envs::Array::f32({H, 1}, rows(norm, 1));
@@ -244,6 +257,7 @@ void run_demos(const DemosOptions& o) {
       {"demos_per_variation", o.per_variation},
       {"demo_variation", "demo i starts training variation i / demos_per_variation (its seed attribute)"},
       {"action_noise", o.action_noise}};
+  if (grid_k > 0) args["particle_grid"] = grid_k;  // absent when off: the default files keep their bytes
   nlohmann::json src = {{"tool", "loom demos"}, {"policy", "dmfd_scripted_expert"}, {"expert", expert_cfg.name},
                         {"lift_speed", expert_cfg.lift_speed}, {"seed", o.seed}, {"redone_after_failure", redone},
                         {"mean_final_normalized_performance", std::round(mean * 1e6) / 1e6},
@@ -285,6 +299,10 @@ RunFn add_demos_command(CLI::App& root) {
   cmd->add_option("--particles", o->particles,
                   "all: obs/particles [P, 3] per step, every particle (zero rows past dimx * dimy); none: only obs/cloth_dims")
       ->check(CLI::IsMember({"all", "none"}))->capture_default_str();
+  cmd->add_option("--particle-grid", o->particle_grid,
+                  "K: also obs/particle_grid [3 K K] per step, a K x K subsample of the cloth's particles (rows and columns "
+                  "evenly spaced, corners = the cloth's corners; 2 <= K <= the smallest cloth's side, 16 at cpu); 0: none "
+                  "(default: the config's env.particle_grid, 0 in the presets)");
   cmd->add_option("--action-noise", o->action_noise,
                   "Std of Gaussian noise added to the expert's picker motion (normalized units; 0: the plain expert, whose "
                   "demos of one variation are the same episode)")->check(CLI::Range(0.0, 10.0))->capture_default_str();

@@ -175,6 +175,8 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("settle_frames", &C::settle_frames, "variation generation frames").check(non_negative, ">= 0");
     t.field("settle_speed", &C::settle_speed, "m/s").check(positive, "> 0");
     t.field("privileged", &C::privileged, "also write particles and cloth_dims");
+    t.field("particle_grid", &C::particle_grid, "K >= 2: also write a K x K particle grid [3 K K]; 0: off")
+        .written_unless_default();
     t.field("image_size", &C::image_size, "px; > 0: also write an RGB image").check(non_negative, ">= 0");
     t.field("render", &C::render);
     t.field("eval", &C::eval, "draw variations from the evaluation ids");
@@ -183,6 +185,11 @@ const config::Table<ClothFoldConfig>& config_table(const ClothFoldConfig*) {
     t.field("variation_ids", &C::variation_ids, "[begin, end): reset generates one of these ids of the set; [0, 0): off")
         .check([](const C&, const std::array<int, 2>& v) { return (v[0] == 0 && v[1] == 0) || (v[0] >= 0 && v[1] > v[0]); },
                "[0, 0) or 0 <= begin < end");
+    t.check([](const C& c, const std::string& sec) {
+      if (c.particle_grid != 0 && (c.particle_grid < 2 || c.particle_grid > c.max_grid_side()))
+        fail("{}: field 'particle_grid' must be 0 or in [2, {}] (the smallest cloth's side at this spacing), got {}", sec,
+             c.max_grid_side(), c.particle_grid);
+    });
   });
 }
 

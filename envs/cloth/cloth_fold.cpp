@@ -43,6 +43,19 @@ int ClothFoldConfig::side_count(int n_sg) const {
   return static_cast<int>(std::lround((n_sg - 1) * sg_spacing / spacing)) + 1;
 }
 
+std::vector<std::int64_t> particle_grid_indices(int dimx, int dimy, int k) {
+  LOOM_CHECK(k >= 2 && dimx >= 1 && dimy >= 1, "particle_grid_indices: a {}x{} grid over a {}x{} cloth", k, k, dimx, dimy);
+  // integer rounding (2 a + b) / 2 b: exact, the same on every machine
+  const auto at = [k](int i, int side) {
+    return (2 * static_cast<std::int64_t>(i) * (side - 1) + (k - 1)) / (2 * static_cast<std::int64_t>(k - 1));
+  };
+  std::vector<std::int64_t> idx;
+  idx.reserve(static_cast<std::size_t>(k) * static_cast<std::size_t>(k));
+  for (int i = 0; i < k; ++i)
+    for (int j = 0; j < k; ++j) idx.push_back(at(i, dimy) * dimx + at(j, dimx));
+  return idx;
+}
+
 EnvSpec ClothFold::spec(const Config& cfg) {
   EnvSpec s{.task = "clothfold", .action_dim = kActionDim, .max_steps = cfg.horizon, .fields = {}};
   s.fields = {{.name = "key_point", .shape = {kKeyPointDim}},
@@ -55,6 +68,7 @@ EnvSpec ClothFold::spec(const Config& cfg) {
     s.fields.push_back({.name = "particles", .shape = {cfg.max_particles(), 3}});
     s.fields.push_back({.name = "cloth_dims", .shape = {2}});
   }
+  if (cfg.particle_grid > 0) s.fields.push_back({.name = "particle_grid", .shape = {3 * cfg.particle_grid * cfg.particle_grid}});
   if (cfg.image_size > 0)
     s.fields.push_back({.name = "image", .shape = {cfg.image_size, cfg.image_size, 3}, .dtype = DType::u8});
   return s;
@@ -75,6 +89,12 @@ ClothFold::ClothFold(const Config& cfg) : cfg_(cfg) {
   LOOM_CHECK(!(cfg.variations && cfg.variation_ids[1] > 0), "ClothFold: a variation set and variation_ids exclude each other");
   LOOM_CHECK(cfg.image_size >= 0 && cfg.image_size <= 1024, "ClothFold image_size must be in [0, 1024], got {}",
              cfg.image_size);
+  if (cfg.particle_grid != 0) {
+    if (cfg.particle_grid < 2 || cfg.particle_grid > cfg.max_grid_side())
+      fail("ClothFold particle_grid must be 0 or in [2, {}] (the smallest cloth's side at resolution '{}'), got {}",
+           cfg.max_grid_side(), cfg.resolution, cfg.particle_grid);
+    grid_field_ = spec(cfg).field_index("particle_grid");
+  }
   if (cfg.image_size > 0) {
     renderer_    = std::make_unique<ClothRenderer>(cfg.render);
     image_field_ = spec(cfg).field_index("image");
@@ -524,6 +544,13 @@ void ClothFold::write_fields(const Slot& out, Failure failure) const {
     if (float* p = out.f32(kDims)) {
       p[0] = static_cast<float>(dx);
       p[1] = static_cast<float>(dy);
+    }
+  }
+  if (grid_field_ >= 0 && static_cast<std::size_t>(grid_field_) < out.ptr.size()) {
+    if (float* p = out.f32(grid_field_)) {
+      const auto idx = particle_grid_indices(dx, dy, cfg_.particle_grid);
+      for (std::size_t g = 0; g < idx.size(); ++g)
+        for (int k = 0; k < 3; ++k) p[3 * g + static_cast<std::size_t>(k)] = static_cast<float>(x[3 * idx[g] + k]);
     }
   }
   if (image_field_ >= 0 && static_cast<std::size_t>(image_field_) < out.ptr.size()) {

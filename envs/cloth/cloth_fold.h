@@ -66,6 +66,11 @@ struct ClothFoldConfig {
   double settle_speed  = 0.2;   // m/s
   // observations
   bool privileged = false;  // also write "particles" [max_particles, 3] and "cloth_dims" [2]
+  // K >= 2: also write "particle_grid" [K * K * 3], m: a K x K subsample of the cloth (rows and
+  // columns evenly spaced over the cloth's own dimy x dimx, corners = the cloth's corners;
+  // particle_grid_indices), a fixed-width privileged state for any cloth size. 0: off. At most
+  // the smallest cloth's side (max_grid_side(): 16 at cpu), so each point is its own particle.
+  int  particle_grid = 0;
   int  image_size = 0;      // px; > 0: also write "image" [size, size, 3] u8 (DMfD 32, SoftGym 128)
   ClothRenderConfig render;  // camera and colours of the image (cloth_render.h)
   // Cached initial states; null: each reset generates its variation from the reset seed.
@@ -87,7 +92,15 @@ struct ClothFoldConfig {
 
   int side_count(int n_sg) const;   // particles per side at this spacing for a SoftGym count
   int max_particles() const { return side_count(max_side_sg) * side_count(max_side_sg); }
+  int max_grid_side() const { return side_count(min_side_sg); }  // the largest particle_grid K
 };
+
+// The particles of a K x K grid over a dimx x dimy cloth (particle p = row * dimx + col), row-major:
+// grid row i is cloth row round(i (dimy - 1) / (K - 1)), grid column j cloth column round(j (dimx -
+// 1) / (K - 1)) (halves round up), so the grid's corners are the cloth's corners in the key points'
+// order (0, dimx - 1, dimx (dimy - 1), dimx dimy - 1 at grid indices 0, K - 1, K (K - 1), K K - 1).
+// Needs K >= 2 and dimx, dimy >= 1.
+std::vector<std::int64_t> particle_grid_indices(int dimx, int dimy, int k);
 
 // Everything that determines a ClothFold episode's next steps (ClothFold::save / restore). CVODE
 // carries its history (Nordsieck array, step size and order, the preconditioner's age) from one
@@ -124,8 +137,9 @@ class ClothFold {
 
   // Fields: key_point [18], performance [1], normalized_performance [1], reward [1],
   // failure [1] (Failure code of this step, 0 = none), variation [1] (id, -1 if generated),
-  // with privileged: particles [max_particles, 3], cloth_dims [2] (dimx, dimy); with image_size:
-  // image [image_size, image_size, 3] u8 (last).
+  // with privileged: particles [max_particles, 3], cloth_dims [2] (dimx, dimy); with
+  // particle_grid K: particle_grid [3 K K]; with image_size: image [image_size, image_size, 3] u8
+  // (last).
   static EnvSpec spec(const Config& cfg);
 
   explicit ClothFold(const Config& cfg);
@@ -216,6 +230,7 @@ class ClothFold {
   std::string                      last_failure_;
   mutable std::unique_ptr<ClothRenderer> renderer_;  // rendering scratch (caches, z-buffer), not state
   int                              image_field_ = -1;
+  int                              grid_field_  = -1;  // "particle_grid"'s index (-1: off)
 };
 
 static_assert(BatchEnv<ClothFold>);

@@ -173,6 +173,10 @@ const config::Table<PolicyConfig>& config_table(const PolicyConfig*) {
                "in [1, horizon - n_obs_steps + 1]");
     t.field("action_dim", &C::action_dim).check(between(1, kMaxWidth), range_text(1, kMaxWidth));
     t.field("obs_dim", &C::obs_dim, "low-dim state width").check(between(1, kMaxWidth), range_text(1, kMaxWidth));
+    t.field("state_input", &C::state_input, "the task input the state field reads (default: the task's \"state\")")
+        .check([](const std::string& n) { return !n.empty() && n != "action" && n != "image"; },
+               "the name of a vector task input (not \"action\" or \"image\")")
+        .written_unless_default();
     t.field("agent_dim", &C::agent_dim, "agent position width beside the image (0: images only)")
         .check(between(0, kMaxWidth), range_text(0, kMaxWidth));
     t.field("image", &C::image, "image encoder (image and privileged regimes)");

@@ -86,6 +86,10 @@ struct PolicyConfig {
   int                  n_action_steps      = 8;        // actions executed per call (Ta)
   int                  action_dim          = 2;        // PushT: target x, y (px)
   int                  obs_dim             = 20;       // low-dim state: 9 keypoints + agent (px)
+  // The task input the "state" field reads (runtime::policy_task): "state" is the task's own
+  // (PushT's keypoints + agent, ClothFold's key points); ClothFold's "particle_grid" is a K x K
+  // subsample of the cloth (obs_dim 3 K K). Written only when not "state".
+  std::string          state_input         = "state";
   int                  agent_dim           = 2;        // agent position beside the image (px); 0: images only
   ImageEncoderConfig   image;                          // image and privileged regimes
   FusionConfig         fusion;                         // privileged regime

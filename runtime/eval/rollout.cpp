@@ -72,7 +72,7 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner
                               policy.act(obs, actions, options.sample_seed, call);
                             },
                             /*bind=*/{}};
-  return evaluate(task, protocol, source, options);
+  return evaluate(policy_task(task, pc), protocol, source, options);  // its "state" as it trained on it
 }
 
 namespace {

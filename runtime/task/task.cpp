@@ -99,6 +99,24 @@ std::vector<std::string> task_names() {
   return n;
 }
 
+Task policy_task(const Task& t, const models::PolicyConfig& policy) {
+  if (policy.state_input == "state") return t;
+  if (!t.has_input(policy.state_input) || policy.state_input == "action") {
+    std::string known;
+    for (const auto& in : t.inputs)
+      if (in.name != "action") known += (known.empty() ? "" : ", ") + in.name;
+    fail("policy.state_input: task {} has no input '{}' (it has: {})", t.name, policy.state_input, known);
+  }
+  Task        out = t;
+  const auto& src = t.input(policy.state_input);
+  for (auto& in : out.inputs)
+    if (in.name == "state") {
+      in.dataset = src.dataset;
+      in.env     = src.env;
+    }
+  return out;
+}
+
 std::vector<std::string> dataset_keys(const Task& t, const std::vector<std::string>& inputs) {
   std::vector<std::string> keys;
   for (const auto& name : inputs)

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "envs/dataset/episode.h"
+#include "models/policy/diffusion_policy.h"
 #include "runtime/data/field_batch.h"
 #include "runtime/env_pool.h"
 
@@ -122,6 +123,12 @@ Task task(const std::string& name, const nlohmann::json& record);
 // The task configured by a dataset's demonstrations (Task::record_of).
 Task task_for_dataset(const std::string& name, const std::filesystem::path& dataset);
 std::vector<std::string> task_names();
+
+// The task as `policy` reads it: its "state" input takes the sources of the input the policy
+// config's state_input names (ClothFold's "particle_grid" instead of the key points), so the
+// dataset loader, normalizers ("state", limits) and rollouts need no other change; the task
+// itself for the default "state". An error naming policy.state_input for an input the task lacks.
+Task policy_task(const Task& task, const models::PolicyConfig& policy);
 
 // The dataset arrays the named inputs read.
 std::vector<std::string> dataset_keys(const Task& task, const std::vector<std::string>& inputs);

@@ -5,6 +5,11 @@
 // - "image": the RGB observation, obs/image / image ([S, S, 3] u8, S = the demos' size, DMfD 32);
 // - "agent_pos": the two pickers' xyz (key-point values 12..17), the proprioception an image
 //   policy takes beside the image as DP's take the agent position;
+// - "particle_grid": a K x K subsample of the cloth's particles (3 K K values, corners = the
+//   cloth's corners), obs/particle_grid / particle_grid (`loom demos --particle-grid K`; the env
+//   computes it with the K the demos were made with, their record's env.particle_grid): a richer
+//   privileged state than the key points, read as the policy's "state" with
+//   policy.state_input = "particle_grid" (Task policy_task, task.h);
 // - "action": 8-D, per picker [dx, dy, dz] in [-1, 1] (0.01 m per frame) and the pick flag.
 // Presets for the three regimes: configs/clothfold/train/ (configs/README.md).
 //
@@ -111,6 +116,7 @@ Task clothfold_task(const nlohmann::json& record) {
       {.name = "state", .dataset = {{"obs/key_point"}}, .env = {{"key_point"}}},
       {.name = "agent_pos", .dataset = {{"obs/key_point", 12, 6}}, .env = {{"key_point", 12, 6}}},
       {.name = "image", .dataset = {{"obs/image"}}, .env = {{"image"}}},
+      {.name = "particle_grid", .dataset = {{"obs/particle_grid"}}, .env = {{"particle_grid"}}},
       {.name = "action", .dataset = {{"actions"}}, .env = {}},
   };
   auto& p              = t.protocol;
@@ -132,6 +138,10 @@ Task clothfold_task(const nlohmann::json& record) {
     c.horizon            = max_steps;
     c.privileged         = has("particles") || has("cloth_dims");
     c.image_size         = has("image") ? (rec.env.image_size > 0 ? rec.env.image_size : 32) : 0;
+    // the grid's K is the demos' (a policy trained on it reads that width); off unless read
+    if (has("particle_grid") && rec.env.particle_grid == 0)
+      fail("clothfold task: the policy reads 'particle_grid' but the demos were made without one (loom demos --particle-grid K)");
+    c.particle_grid      = has("particle_grid") ? rec.env.particle_grid : 0;
     c.variations         = nullptr;
     c.eval               = false;
     c.variation_by_index = false;

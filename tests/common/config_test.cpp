@@ -239,6 +239,24 @@ std::string read_text(const std::string& path) {
   return ss.str();
 }
 
+// A key written only off its default (written_unless_default: policy.state_input,
+// env.particle_grid) is absent from a default config's JSON, so older files keep their bytes, and
+// --set can still name it.
+TEST(Config, KeyWrittenOnlyOffItsDefaultIsStillSettable) {
+  const auto base = config::load<runtime::TrainRunConfig>("clothfold/train/privileged_transformer_tiny", {});
+  EXPECT_FALSE(config::to_json(base).at("policy").contains("state_input"));
+  const auto grid = config::with_sets(base, {"policy.state_input=particle_grid", "policy.obs_dim=192"});
+  EXPECT_EQ(grid.policy.state_input, "particle_grid");
+  EXPECT_EQ(config::to_json(grid).at("policy").at("state_input"), "particle_grid");
+  EXPECT_FALSE(config::to_json(config::with_sets(grid, {"policy.state_input=state"})).at("policy").contains("state_input"));
+  EXPECT_FALSE(config::writing_for_set);  // only while with_sets writes
+
+  const auto cloth = config::load<envs::cloth::ClothRunConfig>("clothfold/cpu", {});
+  EXPECT_FALSE(config::to_json(cloth).at("env").contains("particle_grid"));
+  EXPECT_EQ(config::with_sets(cloth, {"env.particle_grid=8"}).env.particle_grid, 8);
+  EXPECT_ERROR(config::with_sets(cloth, {"env.particle_grid=17"}), "field 'particle_grid' must be 0 or in [2, 16]");
+}
+
 TEST(Config, EveryPresetParses) {
   const auto& all = config::embedded_configs();
   EXPECT_EQ(config::preset_names("pusht").size(), 12u);

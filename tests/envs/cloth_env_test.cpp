@@ -3,6 +3,7 @@
 // hold), cached variations with a train/eval split, and the failure path.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <random>
@@ -10,6 +11,7 @@
 #include "common/error.h"
 #include "common/atomic_file.h"
 #include "common/hash.h"
+#include "envs/cloth/cloth_config.h"
 #include "envs/cloth/cloth_fold.h"
 #include "envs/cloth/cloth_variations.h"
 #include "runtime/env_pool.h"
@@ -50,6 +52,78 @@ TEST(ClothFold, SpecListsTheFields) {
   const int side = priv.side_count(67);  // round(66 * 0.00625 / 0.025) + 1 = 18
   EXPECT_EQ(side, 18);
   EXPECT_EQ(sp.fields[static_cast<std::size_t>(sp.field_index("particles"))].shape, (std::vector<int>{side * side, 3}));
+}
+
+// The particle grid (issue 25): K x K particles at evenly spaced rows and columns of the cloth's
+// own dims, whose corners are the key points' corners, for cloths of several sizes; the env's
+// particle_grid field holds exactly those particles' positions.
+TEST(ClothFold, ParticleGridCornersAreTheClothsCorners) {
+  struct Case {
+    int dimx, dimy, k;
+  };
+  for (const Case c : {Case{16, 16, 8}, Case{23, 17, 5}, Case{31, 19, 16}, Case{18, 27, 2}}) {
+    SCOPED_TRACE(::testing::Message() << c.dimx << "x" << c.dimy << " cloth, K = " << c.k);
+    const auto idx = particle_grid_indices(c.dimx, c.dimy, c.k);
+    ASSERT_EQ(idx.size(), static_cast<std::size_t>(c.k * c.k));
+    const std::int64_t k = c.k, dx = c.dimx, dy = c.dimy;
+    EXPECT_EQ(idx[0], 0);
+    EXPECT_EQ(idx[static_cast<std::size_t>(k - 1)], dx - 1);
+    EXPECT_EQ(idx[static_cast<std::size_t>(k * (k - 1))], dx * (dy - 1));
+    EXPECT_EQ(idx[static_cast<std::size_t>(k * k - 1)], dx * dy - 1);
+    // rows and columns: strictly increasing, each within half a cell of the even spacing
+    for (std::int64_t i = 0; i < k; ++i)
+      for (std::int64_t j = 0; j < k; ++j) {
+        const std::int64_t p = idx[static_cast<std::size_t>(i * k + j)], row = p / dx, col = p % dx;
+        EXPECT_LE(std::abs(static_cast<double>(row) - static_cast<double>(i * (dy - 1)) / static_cast<double>(k - 1)), 0.5);
+        EXPECT_LE(std::abs(static_cast<double>(col) - static_cast<double>(j * (dx - 1)) / static_cast<double>(k - 1)), 0.5);
+        if (j > 0) EXPECT_GT(col, idx[static_cast<std::size_t>(i * k + j - 1)] % dx);
+        if (i > 0) EXPECT_GT(row, idx[static_cast<std::size_t>((i - 1) * k + j)] / dx);
+      }
+    // the env's field: those particles' positions; its corners are the key points' corners
+    ClothFoldConfig cfg = small_config();
+    cfg.max_side_sg     = 119;  // the cpu preset's largest cloth, 31 per side
+    cfg.particle_grid   = c.k;
+    Single          s(cfg);
+    Eigen::VectorXd x0(3 * dx * dy);  // flat, a different height per particle so no two agree
+    for (std::int64_t r = 0; r < dy; ++r)
+      for (std::int64_t col = 0; col < dx; ++col)
+        x0.segment<3>(3 * (r * dx + col)) = Eigen::Vector3d(col * cfg.spacing, 0.005 + 1e-4 * (r * dx + col), r * cfg.spacing);
+    s.env.reset_to(c.dimx, c.dimy, x0, s.slot());
+    const auto grid = s.batch.buffers().field<float>("particle_grid");
+    const auto kp   = s.batch.buffers().field<float>("key_point");
+    ASSERT_EQ(grid.size(), static_cast<std::size_t>(3 * k * k));
+    const Eigen::VectorXd x = s.env.positions();
+    for (std::size_t g = 0; g < idx.size(); ++g)
+      for (int d = 0; d < 3; ++d) EXPECT_EQ(grid[3 * g + static_cast<std::size_t>(d)], static_cast<float>(x[3 * idx[g] + d]));
+    // key points: corners 0, dimx (dimy - 1), dimx - 1, dimx dimy - 1
+    const std::array<std::int64_t, 4> at = {0, k * (k - 1), k - 1, k * k - 1};
+    for (std::size_t corner = 0; corner < 4; ++corner)
+      for (std::size_t d = 0; d < 3; ++d) EXPECT_EQ(grid[3 * static_cast<std::size_t>(at[corner]) + d], kp[3 * corner + d]);
+  }
+}
+
+// K out of range is one line naming the field (at cpu the smallest cloth is 16 per side); 0 is off.
+TEST(ClothFold, ParticleGridOutOfRangeIsRefused) {
+  ClothFoldConfig cfg = ClothFoldConfig::cpu();
+  EXPECT_EQ(cfg.max_grid_side(), 16);
+  EXPECT_LT(ClothFold::spec(cfg).field_index("particle_grid"), 0);
+  for (int k : {1, 17, -2}) {
+    auto j             = config::to_json(cfg);
+    j["particle_grid"] = k;
+    try {
+      (void)config::from_json<ClothFoldConfig>(j, "env");
+      ADD_FAILURE() << "K = " << k << " accepted";
+    } catch (const Error& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find("particle_grid"), std::string::npos) << m;
+      EXPECT_NE(m.find("[2, 16]"), std::string::npos) << m;
+      EXPECT_EQ(m.find('\n'), std::string::npos) << m;
+    }
+  }
+  // written only when on: a default config's JSON has no such key (its bytes are unchanged)
+  EXPECT_FALSE(config::to_json(cfg).contains("particle_grid"));
+  cfg.particle_grid = 4;
+  EXPECT_EQ(config::to_json(cfg).at("particle_grid"), 4);
 }
 
 TEST(ClothFold, ResolutionsKeepThePhysicalSizes) {

@@ -35,7 +35,7 @@ int main(int argc, char** argv) {
     runtime::PolicyRunner policy(argv[1], 1, 1);
     const auto& pc = policy.config();
     if (pc.regime != "state") fail("{}: a {} policy; this program replays state policies only", argv[1], pc.regime);
-    const runtime::Task task  = runtime::task(policy.task_name(), policy.task_record());
+    const runtime::Task task  = runtime::policy_task(runtime::task(policy.task_name(), policy.task_record()), pc);
     const auto&         slices = task.input("state").dataset;  // concatenated per row
     const auto          reader = envs::DatasetReader::open(argv[2]);
     const int           to = pc.n_obs_steps, ad = pc.action_dim, od = pc.obs_dim;
