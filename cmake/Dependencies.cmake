@@ -12,7 +12,13 @@ find_package(fmt 9 REQUIRED CONFIG)                             # fmt::fmt
 find_package(spdlog 1.10 REQUIRED CONFIG)                       # spdlog::spdlog
 find_package(SUNDIALS 6.4 REQUIRED CONFIG COMPONENTS cvode arkode nvecserial sunlinsolspgmr
              sunlinsolpcg sunlinsolklu sunmatrixsparse sunnonlinsolnewton)
-find_package(MPI 3.1 COMPONENTS C)                              # MPI::MPI_C (optional: multi-machine runs)
+option(LOOM_MPI "Build with Open MPI when it is installed (data-parallel runs across processes)" ON)
+if(LOOM_MPI)
+  find_package(MPI 3.1 COMPONENTS C)                            # MPI::MPI_C (optional: multi-machine runs)
+endif()
+if(NOT MPI_C_FOUND)
+  message(STATUS "loom: building without MPI (single-process runs only; the MPI tests are skipped)")
+endif()
 # GEMM backends (ops/gemm.h; measurements in docs/results.md). OpenBLAS: the OpenMP build, its
 # threads switched off at run time. oneDNN and libxsmm: measured by loom_bench_gemm only.
 find_library(OPENBLAS_LIBRARY NAMES openblas PATHS /usr/lib/x86_64-linux-gnu/openblas-openmp NO_DEFAULT_PATH REQUIRED)

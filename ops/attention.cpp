@@ -26,7 +26,7 @@ struct Geo {
   float        scale;
   const float *q, *k, *v, *mask, *dy;
   std::int64_t msb, msi;  // mask strides over batch and query (0 where broadcast)
-  std::uint64_t seed;
+  DropoutStream stream;
   float         p, keep_scale;
   std::uint64_t salt;
 };
@@ -46,7 +46,7 @@ Geo geo_of(const KernelCtx& c, int off) {
     g.msi           = sm[r - 2] == 1 ? 0 : g.lk;
     g.msb           = r == 3 && sm[0] != 1 ? sm[r - 2] * g.lk : 0;
   }
-  if (a.has_seed) g.seed = read_dropout_seed(in(c, next));
+  if (a.has_seed) g.stream = read_dropout_stream(in(c, next), in_shape(c, next).numel());
   g.p          = a.has_seed ? a.p : 0.0f;
   g.keep_scale = g.p > 0.0f ? 1.0f / (1.0f - g.p) : 1.0f;
   g.salt       = a.salt;
@@ -57,7 +57,9 @@ Geo geo_of(const KernelCtx& c, int off) {
 float keep_factor(const Geo& g, std::int64_t bi, std::int64_t hi, std::int64_t i, std::int64_t j) {
   if (g.p <= 0.0f) return 1.0f;
   const auto idx = static_cast<std::uint64_t>(((bi * g.h + hi) * g.lq + i) * g.lk + j);
-  return dropout_keep(g.seed, g.salt, idx, g.p) ? g.keep_scale : 0.0f;
+  return dropout_keep(g.stream.seed, g.salt, g.stream.index(g.b * g.h * g.lq * g.lk, static_cast<std::int64_t>(idx)), g.p)
+             ? g.keep_scale
+             : 0.0f;
 }
 
 // ---- reference: plain loops in double, one (b, h) at a time ----------------------------------
@@ -290,7 +292,8 @@ Tensor attention(Tensor q, Tensor k, Tensor v, int heads, Tensor mask, const Att
   }
   if (drop.seed.valid() && drop.p > 0.0f) {
     if (!(drop.p < 1.0f)) g.fail("attention", "dropout p must be in [0, 1), got {}", drop.p);
-    if (!(drop.seed.shape() == graph::Shape{4})) g.fail("attention", "dropout seed must be [4], got {}", drop.seed.shape().str());
+    if (!is_dropout_seed_shape(drop.seed.shape()))
+      g.fail("attention", "dropout seed must be [{}] (or [4]), got {}", kDropoutSeedSize, drop.seed.shape().str());
     ins.push_back(drop.seed);
     a.has_seed = true, a.p = drop.p, a.salt = drop.salt;
   }

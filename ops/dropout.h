@@ -2,7 +2,7 @@
 // without rebuilding or recompiling the graph, and no mask is stored: the keep decision of element
 // i is a pure function of (step seed, the layer's salt, i), recomputed by the backward.
 //
-//   Tensor seed = ops::dropout_seed(g);                    // input [4], fed each step:
+//   Tensor seed = ops::dropout_seed(g);                    // input [8], fed each step:
 //   ops::set_dropout_seed(prog.input(seed), rng.split(step).next_u64());
 //
 //   dropout(x, seed, p, salt):           element-wise, y = keep ? x / (1 - p) : 0 (nn.Dropout,
@@ -14,7 +14,12 @@
 // Both are linear in x with a fixed mask, so the backward is the same op applied to dy. Salts
 // (dropout_salt("decoder.layers.0.dropout1")) keep the layers' masks independent. Inference
 // graphs simply do not record the op (models take a `training` flag): it is the identity there.
-// The seed travels as four floats holding 16-bit integers (exact in float, no NaN bit patterns).
+// The seed travels as four floats holding 16-bit integers (exact in float, no NaN bit patterns),
+// followed by the batch's part (two 16-bit halves each): a graph built for `part_batch` samples
+// that computes samples [part_first, part_first + part_batch) of a larger batch (a shard of a
+// data-parallel step) draws the masks that batch's graph draws for those samples. Every masked
+// tensor is sample-major ([B, ...], or [B * k, ...] for attention weights), so element i of the
+// part is element part_first * (n / part_batch) + i of the whole.
 #pragma once
 
 #include <cstdint>
@@ -32,8 +37,21 @@ struct DropoutAttrs {
   bool          per_sample = false; // one decision per index of dimension 0 (modality dropout)
 };
 
-graph::Tensor dropout_seed(graph::Graph& g, const std::string& name = "dropout_seed");  // input [4]
-void          set_dropout_seed(std::span<float> seed_input, std::uint64_t seed);
+inline constexpr int kDropoutSeedSize = 8;
+graph::Tensor dropout_seed(graph::Graph& g, const std::string& name = "dropout_seed");  // input [8] (a [4] one: the seed alone)
+// part_first, part_batch: the samples the graph computes of a larger batch (default: all of it).
+void set_dropout_seed(std::span<float> seed_input, std::uint64_t seed, std::uint32_t part_first = 0,
+                      std::uint32_t part_batch = 1);
+struct DropoutStream {
+  std::uint64_t seed       = 0;
+  std::uint64_t part_first = 0;
+  std::uint64_t part_batch = 1;
+  // The whole batch's index of index i of a part's n-element (or n-decision) sample-major array.
+  std::uint64_t index(std::int64_t n, std::int64_t i) const;
+};
+// A seed input of 4 values (the seed alone: the whole batch) or kDropoutSeedSize.
+DropoutStream read_dropout_stream(const float* seed_input, std::int64_t size);
+bool          is_dropout_seed_shape(const graph::Shape& s);
 std::uint64_t read_dropout_seed(const float* seed_input);
 std::uint64_t dropout_salt(std::string_view name);  // FNV-1a of the layer's name
 

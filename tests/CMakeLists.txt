@@ -81,6 +81,38 @@ loom_add_test(clothfold_regimes_test SOURCES tools/clothfold_regimes_test.cpp LI
               nlohmann_json::nlohmann_json opencv_core opencv_imgproc opencv_videoio)
 loom_add_test(clothfold_grid_test SOURCES tools/clothfold_grid_test.cpp LIBS loom_cloth loom_dataset nlohmann_json::nlohmann_json)
 loom_add_test(runtime_regimes_test SOURCES runtime/regimes_test.cpp LIBS loom_runtime loom_envs)
+# Data-parallel training: its own main (MPI when launched by mpiexec). Its one-process cases run as
+# every test's; its rank cases run under `mpiexec -n 2` where Open MPI is found, and are reported as
+# skipped where it is not.
+add_executable(runtime_data_parallel_test runtime/data_parallel_test.cpp)
+target_link_libraries(runtime_data_parallel_test PRIVATE loom_runtime loom_envs loom_test_util GTest::gtest loom_warnings)
+gtest_discover_tests(runtime_data_parallel_test DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+if(MPI_C_FOUND)
+  # --oversubscribe: 2 ranks also on a machine with fewer cores; the timeout ends a hung collective.
+  add_test(NAME DataParallel.TwoRanks
+           COMMAND ${MPIEXEC_EXECUTABLE} --allow-run-as-root --oversubscribe ${MPIEXEC_NUMPROC_FLAG} 2
+                   $<TARGET_FILE:runtime_data_parallel_test> --gtest_filter=DataParallel.*Ranks*)
+  set(loom_mpi_test_env LOOM_TEST_EXPECT_RANKS=2)
+  if(LOOM_SANITIZE)  # Open MPI's own allocations it never frees are not loom's leaks
+    list(APPEND loom_mpi_test_env ASAN_OPTIONS=detect_leaks=0)
+  endif()
+  set_tests_properties(DataParallel.TwoRanks PROPERTIES TIMEOUT 300 ENVIRONMENT "${loom_mpi_test_env}")
+  # `mpiexec -n 2 loom train` through the CLI: equality, a killed rank, --resume.
+  add_executable(tools_mpi_cli_test tools/mpi_cli_test.cpp tools/train_cli_util.cpp)
+  target_link_libraries(tools_mpi_cli_test PRIVATE loom_envs loom_runtime nlohmann_json::nlohmann_json loom_test_util
+                        GTest::gtest GTest::gtest_main loom_warnings)
+  target_compile_definitions(tools_mpi_cli_test PRIVATE LOOM_MPIEXEC="${MPIEXEC_EXECUTABLE}")
+  set(loom_mpi_cli_env "")
+  if(LOOM_SANITIZE)
+    set(loom_mpi_cli_env "ASAN_OPTIONS=detect_leaks=0")
+  endif()
+  gtest_discover_tests(tools_mpi_cli_test DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
+                       PROPERTIES TIMEOUT 600 ENVIRONMENT "${loom_mpi_cli_env}")
+else()
+  add_test(NAME DataParallel.TwoRanks
+           COMMAND sh -c "echo 'skipped: loom was built without Open MPI (install libopenmpi-dev openmpi-bin)'; exit 77")
+  set_tests_properties(DataParallel.TwoRanks PROPERTIES SKIP_RETURN_CODE 77)
+endif()
 loom_add_test(runtime_task_adapter_test SOURCES runtime/task_adapter_test.cpp LIBS loom_runtime loom_envs)
 loom_add_test(runtime_train_step_test SOURCES runtime/train_step_test.cpp LIBS loom_runtime)
 loom_add_test(runtime_transformer_policy_test SOURCES runtime/transformer_policy_test.cpp LIBS loom_runtime loom_envs)

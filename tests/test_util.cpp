@@ -8,8 +8,10 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <fstream>
 #include <sstream>
+#include <thread>
 
 extern char** environ;
 
@@ -34,13 +36,16 @@ fs::path scratch_dir() {
   return dir;
 }
 
-CommandResult run_loom(const std::vector<std::string>& args, const std::vector<std::string>& env) {
-  const fs::path dir      = fs::path(LOOM_TEST_TMP) / ("run_" + std::to_string(::getpid()));
+Spawned spawn_program(const std::string& program, const std::vector<std::string>& args,
+                      const std::vector<std::string>& env) {
+  static int     counter = 0;
+  const fs::path dir = fs::path(LOOM_TEST_TMP) / ("run_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
   fs::create_directories(dir);
-  const fs::path out_path = dir / "stdout";
-  const fs::path err_path = dir / "stderr";
+  Spawned sp;
+  sp.out_path = dir / "stdout";
+  sp.err_path = dir / "stderr";
 
-  std::vector<std::string> argv_s{LOOM_BINARY};
+  std::vector<std::string> argv_s{program};
   argv_s.insert(argv_s.end(), args.begin(), args.end());
   std::vector<char*> argv;
   for (auto& a : argv_s) argv.push_back(a.data());
@@ -56,22 +61,54 @@ CommandResult run_loom(const std::vector<std::string>& args, const std::vector<s
   posix_spawn_file_actions_t actions;
   posix_spawn_file_actions_init(&actions);
   posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
-  posix_spawn_file_actions_addopen(&actions, 1, out_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_addopen(&actions, 2, err_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  pid_t pid = 0;
+  posix_spawn_file_actions_addopen(&actions, 1, sp.out_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_addopen(&actions, 2, sp.err_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  if (posix_spawn(&sp.pid, program.c_str(), &actions, nullptr, argv.data(), envp.data()) != 0) sp.pid = -1;
+  posix_spawn_file_actions_destroy(&actions);
+  return sp;
+}
+
+CommandResult wait_program(Spawned& sp, double timeout_s) {
   CommandResult r;
-  if (posix_spawn(&pid, LOOM_BINARY, &actions, nullptr, argv.data(), envp.data()) != 0) {
-    posix_spawn_file_actions_destroy(&actions);
-    r.err = std::string("could not start ") + LOOM_BINARY;
+  if (sp.pid <= 0) {
+    r.err = "could not start the program";
     return r;
   }
-  posix_spawn_file_actions_destroy(&actions);
-  int status = 0;
-  waitpid(pid, &status, 0);
+  int        status   = 0;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  for (;;) {
+    const pid_t done = waitpid(sp.pid, &status, timeout_s > 0 ? WNOHANG : 0);
+    if (done == sp.pid) break;
+    if (std::chrono::steady_clock::now() > deadline) {
+      kill(sp.pid, SIGKILL);
+      waitpid(sp.pid, &status, 0);
+      r.timed_out = true;
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  sp.pid      = -1;
   r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-  r.out       = slurp(out_path);
-  r.err       = slurp(err_path);
+  r.out       = slurp(sp.out_path);
+  r.err       = slurp(sp.err_path);
+  std::error_code ec;
+  fs::remove_all(sp.out_path.parent_path(), ec);  // one directory per call: removed once read
   return r;
+}
+
+CommandResult run_program(const std::string& program, const std::vector<std::string>& args,
+                          const std::vector<std::string>& env) {
+  Spawned sp = spawn_program(program, args, env);
+  if (sp.pid <= 0) {
+    CommandResult r;
+    r.err = "could not start " + program;
+    return r;
+  }
+  return wait_program(sp, 0);
+}
+
+CommandResult run_loom(const std::vector<std::string>& args, const std::vector<std::string>& env) {
+  return run_program(LOOM_BINARY, args, env);
 }
 
 CommandResult run_loom_with_file_limit(const std::vector<std::string>& args, std::uint64_t max_file_bytes) {

@@ -7,9 +7,11 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "common/error.h"
+#include "runtime/dist/communicator.h"
 #include "runtime/threads.h"
 #include "tools/command.h"
 
@@ -42,11 +44,22 @@ std::string subcommand_names(const CLI::App& app) {
   return names;
 }
 
+// In a job of several processes, each line names its rank, and ranks past 0 log warnings and
+// errors only (rank 0 reports the run).
 void setup_logging(const std::string& level) {
-  auto logger = spdlog::stderr_color_mt("loom");
+  const auto& comm   = loom::runtime::dist::Communicator::world();
+  auto        logger = spdlog::stderr_color_mt("loom");
   spdlog::set_default_logger(logger);
-  spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
-  spdlog::set_level(spdlog::level::from_str(level));
+  spdlog::set_pattern(comm.distributed() ? fmt::format("[%H:%M:%S.%e] [rank {}] [%^%l%$] %v", comm.rank())
+                                         : std::string("[%H:%M:%S.%e] [%^%l%$] %v"));
+  auto lvl = spdlog::level::from_str(level);
+  if (comm.rank() > 0 && lvl < spdlog::level::warn) lvl = spdlog::level::warn;
+  spdlog::set_level(lvl);
+}
+
+std::string error_prefix() {
+  const auto& comm = loom::runtime::dist::Communicator::world();
+  return comm.distributed() ? fmt::format("loom: error (rank {} of {}): ", comm.rank(), comm.size()) : "loom: error: ";
 }
 
 }  // namespace
@@ -68,7 +81,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   const auto runs = add_commands(app);
 
+  std::optional<loom::runtime::dist::MpiSession> mpi;  // MPI_Init when an MPI launcher started us
+  int code = 0;
   try {
+    mpi.emplace(&argc, &argv);
     app.parse(argc, argv);
     if (app.get_subcommands().empty())
       throw CLI::RequiredError("a subcommand (one of: " + subcommand_names(app) + ")");
@@ -80,22 +96,26 @@ int main(int argc, char** argv) {
   } catch (const CLI::CallForAllHelp&) {
     std::printf("%s", app.help("", CLI::AppFormatMode::All).c_str());
   } catch (const CLI::ParseError& e) {
-    if (e.get_exit_code() == 0) return 0;
-    // CLI11 quotes the offending value whole: cut, as every echoed value is
-    std::fprintf(stderr, "loom: error: %s (see loom --help)\n", loom::echo(e.what(), 4 * loom::kEchoMax).c_str());
-    return 2;
+    if (e.get_exit_code() != 0) {
+      // CLI11 quotes the offending value whole: cut, as every echoed value is
+      std::fprintf(stderr, "%s%s (see loom --help)\n", error_prefix().c_str(),
+                   loom::echo(e.what(), 4 * loom::kEchoMax).c_str());
+      code = 2;
+    }
   } catch (const loom::tools::ExitCode& e) {
-    return e.code;
+    code = e.code;
   } catch (const loom::Error& e) {
-    std::fprintf(stderr, "loom: error: %s\n", loom::escape_controls(e.what()).c_str());
-    return 1;
+    std::fprintf(stderr, "%s%s\n", error_prefix().c_str(), loom::escape_controls(e.what()).c_str());
+    code = 1;
   } catch (const std::filesystem::filesystem_error& e) {
     // the environment, not loom: a read-only or full file system, a missing permission (what() names the path)
-    std::fprintf(stderr, "loom: error: %s\n", loom::escape_controls(e.what()).c_str());
-    return 1;
+    std::fprintf(stderr, "%s%s\n", error_prefix().c_str(), loom::escape_controls(e.what()).c_str());
+    code = 1;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "loom: internal error: %s\n", loom::escape_controls(e.what()).c_str());
-    return 3;
+    code = 3;
   }
-  return 0;
+  // A failed rank ends the whole job, so no other rank waits for it in a collective.
+  if (code != 0) loom::runtime::dist::MpiSession::abort_job(code);
+  return code;
 }

@@ -10,6 +10,7 @@
 #include "common/error.h"
 #include "envs/dataset/hdf5_dataset.h"
 #include "envs/dataset/subsets.h"
+#include "runtime/dist/communicator.h"
 #include "runtime/task/task.h"
 #include "runtime/train/run_config.h"
 #include "runtime/train/trainer.h"
@@ -49,6 +50,13 @@ void run_train(const TrainOptions& o) {
   if (o.warmup_steps) train.warmup_steps = *o.warmup_steps;
   if (o.checkpoint_every) train.checkpoint_every = *o.checkpoint_every;
   train.eval = o.eval.applied_to(train.eval);
+  // Launched as N ranks (mpirun -np N): unless the config says otherwise, one shard of the batch per rank.
+  const auto& comm = runtime::dist::Communicator::world();
+  if (comm.distributed() && train.batch_shards == 1) {
+    train.batch_shards = comm.size();
+    spdlog::info("{} ranks: train.batch_shards = {} (the run equals `loom train --set train.batch_shards={}` in one "
+                 "process, bit for bit)", comm.size(), comm.size(), comm.size());
+  }
 
   const auto reader = envs::DatasetReader::open(o.dataset);
   std::vector<std::string> demos;
@@ -73,7 +81,7 @@ void run_train(const TrainOptions& o) {
                  static_cast<int>(eta) / 60, static_cast<int>(eta) % 60);
     if (p.step == p.total) std::fprintf(stderr, "\n");
   };
-  const auto result = runtime::train_policy(task, policy, train, data, o.out, o.resume, hooks);
+  const auto result = runtime::train_policy(task, policy, train, data, o.out, o.resume, hooks, comm);
   spdlog::info("done: {} steps, last loss {:.4f}, checkpoint {}", result.steps, result.last_loss,
                result.checkpoint.string());
 }

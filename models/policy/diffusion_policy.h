@@ -134,7 +134,7 @@ PolicyConfig policy_preset(const std::string& name, const std::string& regime, c
 // (ops/dropout.h; invalid when the graph has no dropout).
 struct DenoiserGraph {
   graph::Tensor noisy, timestep, cond, eps_hat;
-  graph::Tensor dropout_seed;  // [4] training graphs of a transformer with dropout
+  graph::Tensor dropout_seed;  // [8] training graphs of a transformer with dropout
 };
 DenoiserGraph build_denoiser(graph::Graph& g, const PolicyConfig& cfg, std::int64_t batch,
                              graph::Tensor cond = {}, bool training = false);

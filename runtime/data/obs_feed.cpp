@@ -61,7 +61,8 @@ void ObsFeeder::fill_vector(std::span<float> dst, const std::string& field, cons
 }
 
 void ObsFeeder::fill_images(std::span<float> dst, const std::string& field, const FieldView& src,
-                            std::span<const std::int64_t> rows, bool training, graph::Rng* rng) const {
+                            std::span<const std::int64_t> rows, bool training, graph::Rng* rng, std::size_t lo,
+                            std::size_t hi) const {
   if (src.row_shape.size() != 3 || src.row_shape[0] != src.row_shape[1] || src.row_shape[2] != 3)
     fail("image field '{}' must be [rows, S, S, 3] RGB", field);
   const auto        images = src.u8(field);
@@ -76,25 +77,35 @@ void ObsFeeder::fill_images(std::span<float> dst, const std::string& field, cons
       top  = static_cast<int>(rng->below(static_cast<std::uint32_t>(s - c + 1)));
       left = static_cast<int>(rng->below(static_cast<std::uint32_t>(s - c + 1)));
     }
+    if (r < lo || r >= hi) continue;
     const std::size_t at = static_cast<std::size_t>(rows[r]) * in;
     LOOM_CHECK(at + in <= images.size(), "image row {} past the data", rows[r]);
-    crop_image(images.subspan(at, in), s, top, left, c, dst.subspan(r * out, out));
+    crop_image(images.subspan(at, in), s, top, left, c, dst.subspan((r - lo) * out, out));
   }
 }
 
 void ObsFeeder::fill(graph::Program& prog, const FieldBatch& src, std::span<const std::int64_t> rows, bool training,
-                     graph::Rng* rng) const {
+                     graph::Rng* rng, FeedPart part) const {
   LOOM_CHECK(!training || rng != nullptr, "ObsFeeder::fill: training needs a random stream");
+  const auto to = static_cast<std::size_t>(cfg_.n_obs_steps);
+  LOOM_CHECK(rows.size() % to == 0, "ObsFeeder::fill: {} rows is not samples x {} observation steps", rows.size(), to);
+  const std::size_t samples = rows.size() / to;
+  LOOM_CHECK(part.first <= samples, "ObsFeeder::fill: part starts at sample {} of {}", part.first, samples);
+  const std::size_t count = std::min(part.count, samples - part.first);
+  LOOM_CHECK(count > 0, "ObsFeeder::fill: an empty part");
+  const std::size_t lo = part.first * to, hi = lo + count * to;  // the part's rows
+  const auto        part_rows = rows.subspan(lo, hi - lo);
   for (const auto& f : fields_) {
     auto dst = prog.input(inputs_.at("obs." + f.name));
-    LOOM_CHECK(dst.size() % rows.size() == 0, "observation input '{}' does not match {} rows", f.name, rows.size());
+    LOOM_CHECK(dst.size() % part_rows.size() == 0, "observation input '{}' does not match {} rows", f.name,
+               part_rows.size());
     if (!training && !needed_at_inference(f.name)) {  // never observed at test time
       std::fill(dst.begin(), dst.end(), 0.0f);
       continue;
     }
     if (!src.has(f.name)) fail("observation field '{}' is needed but was not provided", f.name);
-    if (f.kind == models::ObsFieldSpec::Kind::image) fill_images(dst, f.name, src.at(f.name), rows, training, rng);
-    else fill_vector(dst, f.name, src.at(f.name), f.dim, rows);
+    if (f.kind == models::ObsFieldSpec::Kind::image) fill_images(dst, f.name, src.at(f.name), rows, training, rng, lo, hi);
+    else fill_vector(dst, f.name, src.at(f.name), f.dim, part_rows);
   }
   // Modality masks: training drops each modality's features with its rate (no rescaling, so a
   // dropped block looks exactly like an absent one at inference); inference keeps present
@@ -105,7 +116,12 @@ void ObsFeeder::fill(graph::Program& prog, const FieldBatch& src, std::span<cons
       std::fill(dst.begin(), dst.end(), k.modality.absent_at_inference ? 0.0f : 1.0f);
       continue;
     }
-    for (float& v : dst) v = rng->uniform() < k.modality.dropout ? 0.0f : 1.0f;
+    // The whole batch's draws in order (per_sample values each), the part's written.
+    const std::size_t per = dst.size() / count;
+    for (std::size_t i = 0; i < samples * per; ++i) {
+      const float keep = rng->uniform() < k.modality.dropout ? 0.0f : 1.0f;
+      if (i >= part.first * per && i < (part.first + count) * per) dst[i - part.first * per] = keep;
+    }
   }
 }
 

@@ -25,6 +25,12 @@ namespace loom::runtime {
 // The normalizers of the policy's vector fields, by field name ("state", "agent_pos").
 using FieldNormalizers = std::map<std::string, models::FieldNormalizer>;
 
+// Samples [first, first + count) of a batch (ObsFeeder::fill).
+struct FeedPart {
+  std::size_t first = 0;
+  std::size_t count = static_cast<std::size_t>(-1);  // to the batch's end
+};
+
 class ObsFeeder {
  public:
   ObsFeeder(const models::PolicyConfig& cfg, const models::ObsEncoderGraph& enc, const FieldNormalizers& norm);
@@ -33,8 +39,11 @@ class ObsFeeder {
   // vector fields [rows, dim] in raw units, images [rows, S, S, 3] u8).
   // training: random crops and dropout masks from `rng`; otherwise centre crops and the inference
   // masks (1 for present modalities, 0 for absent ones; absent fields are not read and get zeros).
+  // part: the program's inputs hold only samples [first, first + count) of that batch (a shard of
+  // a data-parallel or sharded step); the random draws are still made for every sample of the
+  // batch in order, so a shard gets exactly the crops and masks the whole batch would.
   void fill(graph::Program& prog, const FieldBatch& src, std::span<const std::int64_t> rows, bool training,
-            graph::Rng* rng) const;
+            graph::Rng* rng, FeedPart part = {}) const;
 
   // Whether field "obs.<name>" is read at inference (absent-at-inference modalities' fields are not).
   bool needed_at_inference(const std::string& field) const;
@@ -44,8 +53,10 @@ class ObsFeeder {
  private:
   void fill_vector(std::span<float> dst, const std::string& field, const FieldView& raw, int dim,
                    std::span<const std::int64_t> rows) const;
+  // Crops every row of `rows` (drawing its offsets in training) and writes rows [lo, hi) to dst.
   void fill_images(std::span<float> dst, const std::string& field, const FieldView& src,
-                   std::span<const std::int64_t> rows, bool training, graph::Rng* rng) const;
+                   std::span<const std::int64_t> rows, bool training, graph::Rng* rng, std::size_t lo,
+                   std::size_t hi) const;
 
   models::PolicyConfig                  cfg_;
   std::vector<models::ObsFieldSpec>     fields_;

@@ -12,12 +12,17 @@
 
 namespace loom::runtime {
 
+// <dir>/checkpoint.safetensors, the run's latest checkpoint.
+inline std::filesystem::path run_checkpoint_path(const std::filesystem::path& dir) {
+  return dir / "checkpoint.safetensors";
+}
+
 class RunDir {
  public:
   explicit RunDir(std::filesystem::path dir);
 
   const std::filesystem::path& path() const { return dir_; }
-  std::filesystem::path checkpoint() const { return dir_ / "checkpoint.safetensors"; }
+  std::filesystem::path checkpoint() const { return run_checkpoint_path(dir_); }
   std::filesystem::path metrics_path() const { return dir_ / "metrics.jsonl"; }
   bool                  has_checkpoint() const { return std::filesystem::exists(checkpoint()); }
 

@@ -10,6 +10,12 @@ const config::Table<TrainConfig>& config_table(const TrainConfig*) {
     // upper bounds where a value beyond them can only be a typo or hostile input
     t.field("batch_size", &C::batch_size, "windows per optimizer step")
         .check([](auto v) { return v >= 1 && v <= 65536; }, "in [1, 65536]");
+    t.field("batch_shards", &C::batch_shards,
+            "equal parts of each batch whose gradients are summed in part order (a data-parallel run spreads them "
+            "over its ranks; the result depends on this, not on the rank count)")
+        .check([](const C& c, int v) { return v >= 1 && v <= c.batch_size && c.batch_size % v == 0; },
+               "a divisor of batch_size")
+        .written_unless_default();
     t.field("steps", &C::steps, "optimizer steps").check(positive, ">= 1");
     t.field("lr", &C::lr, "AdamW learning rate after warm-up").check([](double v) { return v > 0 && v <= 1; }, "in (0, 1]");
     t.field("beta1", &C::beta1, "AdamW beta1").check([](double v) { return v >= 0 && v < 1; }, "in [0, 1)");

@@ -14,6 +14,10 @@ namespace loom::runtime {
 
 struct TrainConfig {
   int           batch_size       = 256;      // DP low-dim: 256
+  // The batch computed as this many equal shards of batch_size / batch_shards windows, their
+  // gradients summed in shard order; a data-parallel run of N ranks gives each rank batch_shards / N
+  // of them, so its result equals the one-process run with the same batch_shards bit for bit.
+  int           batch_shards     = 1;
   std::int64_t  steps            = 10000;    // optimizer steps
   double        lr               = 1e-4;
   double        beta1            = 0.95;

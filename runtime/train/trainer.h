@@ -19,6 +19,7 @@
 
 #include "graph/optim.h"
 #include "models/policy/diffusion_policy.h"
+#include "runtime/dist/communicator.h"
 #include "runtime/train/periodic_eval.h"
 #include "runtime/train/train_config.h"
 #include "runtime/train/training_data.h"
@@ -52,8 +53,13 @@ std::vector<std::pair<std::string, double>> weight_decay_groups(graph::Graph& g,
 // on `task`'s protocol: runtime/train/periodic_eval.h).
 // When resume is set and run_dir holds a checkpoint, training continues from it (same config
 // required) and metrics.jsonl gets a {"step": N, "resumed_from": N} line.
-// on_gradients, when set, runs between the backward pass and the optimizer step of every step on
-// the gradients (in place): the one place for clipping or a cross-process all-reduce.
+// on_gradients, when set, runs between the backward pass (and, for a sharded batch, the ordered sum
+// of the shards' gradients) and the optimizer step of every step, on the gradients in place.
+// comm: the job's processes. With N ranks, each computes train.batch_shards / N of the batch's
+// shards and the gradients are summed over ranks in shard order (runtime/dist/communicator.h), so
+// every rank steps the same optimizer to the same parameters and the run equals the one-process
+// run with the same batch_shards bit for bit; rank 0 alone writes the run directory (which every
+// rank must see: a shared file system) and runs the periodic evaluation.
 struct TrainHooks {
   std::function<void(const TrainProgress&)>                 on_progress;
   std::function<void(std::span<const std::span<float>>)>    on_gradients;
@@ -65,6 +71,6 @@ inline TrainHooks progress_hooks(std::function<void(const TrainProgress&)> f) {
 }
 TrainResult train_policy(const Task& task, const models::PolicyConfig& policy, const TrainConfig& train,
                          const TrainingData& data, const std::filesystem::path& run_dir, bool resume,
-                         const TrainHooks& hooks = {});
+                         const TrainHooks& hooks = {}, const dist::Communicator& comm = dist::Communicator::single());
 
 }  // namespace loom::runtime

@@ -76,8 +76,12 @@ TEST(ClothFold, ParticleGridCornersAreTheClothsCorners) {
         const std::int64_t p = idx[static_cast<std::size_t>(i * k + j)], row = p / dx, col = p % dx;
         EXPECT_LE(std::abs(static_cast<double>(row) - static_cast<double>(i * (dy - 1)) / static_cast<double>(k - 1)), 0.5);
         EXPECT_LE(std::abs(static_cast<double>(col) - static_cast<double>(j * (dx - 1)) / static_cast<double>(k - 1)), 0.5);
-        if (j > 0) EXPECT_GT(col, idx[static_cast<std::size_t>(i * k + j - 1)] % dx);
-        if (i > 0) EXPECT_GT(row, idx[static_cast<std::size_t>((i - 1) * k + j)] / dx);
+        if (j > 0) {
+          EXPECT_GT(col, idx[static_cast<std::size_t>(i * k + j - 1)] % dx);
+        }
+        if (i > 0) {
+          EXPECT_GT(row, idx[static_cast<std::size_t>((i - 1) * k + j)] / dx);
+        }
       }
     // the env's field: those particles' positions; its corners are the key points' corners
     ClothFoldConfig cfg = small_config();

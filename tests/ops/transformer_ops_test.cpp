@@ -171,14 +171,14 @@ TEST(Dropout, FastMatchesRefGradientsAndSplits) {
 
 // Runs y = op(x = 1, seed) and returns y.
 std::vector<float> run_dropout(const graph::Shape& shape, std::uint64_t seed, bool modality, float p, std::uint64_t salt,
-                               bool rescale = false) {
+                               bool rescale = false, std::uint32_t part_first = 0, std::uint32_t part_batch = 1) {
   graph::Graph g;
   const Tensor x = g.input("x", shape), s = ops::dropout_seed(g);
   const Tensor y = modality ? ops::modality_dropout(x, s, p, salt, rescale) : ops::dropout(x, s, p, salt);
   graph::ParamStore ps;
   graph::Program    prog(g, {y}, ps, {.workers = 2});
   std::fill(prog.input(x).begin(), prog.input(x).end(), 1.0f);
-  ops::set_dropout_seed(prog.input(s), seed);
+  ops::set_dropout_seed(prog.input(s), seed, part_first, part_batch);
   prog.run(runtime::TbbParallel(2));
   auto v = prog.value(y);
   return {v.begin(), v.end()};
@@ -219,6 +219,17 @@ TEST(Dropout, ModalityDropsWholeSamplesWithoutRescale) {
   expect_binomial(dropped, samples, p);
   const auto r = run_dropout({64, 4}, 5, true, 0.5f, 3, true);
   for (float v : r) EXPECT_TRUE(v == 0.0f || v == 2.0f) << "rescale on request";
+}
+
+// A graph of 3 samples computing samples 4..6 of a batch of 8 (a data-parallel shard) draws the
+// masks the whole batch's graph draws there, element-wise and per sample.
+TEST(Dropout, APartOfABatchDrawsTheWholeBatchsMasksForItsSamples) {
+  for (const bool modality : {false, true}) {
+    const auto whole = run_dropout({8, 5, 7}, 9, modality, 0.4f, 4);
+    const auto part  = run_dropout({3, 5, 7}, 9, modality, 0.4f, 4, false, 4, 3);
+    EXPECT_EQ(part, std::vector<float>(whole.begin() + 4 * 35, whole.begin() + 7 * 35)) << "modality " << modality;
+    EXPECT_NE(part, std::vector<float>(whole.begin(), whole.begin() + 3 * 35)) << "not the first samples' masks";
+  }
 }
 
 TEST(Dropout, SeedRoundTripsAndBadArgumentsAreErrors) {

@@ -26,21 +26,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-models::PolicyConfig tiny(const std::string& regime) {
-  models::PolicyConfig p;
-  p.regime               = regime;
-  p.unet.down_dims       = {16, 32, 64};
-  p.unet.step_embed_dim  = 32;
-  p.image.width          = 16;
-  p.fusion.d_model       = 32;
-  p.fusion.heads         = 4;
-  p.fusion.layers        = 1;
-  p.fusion.ffn_dim       = 64;
-  p.fusion.state_mlp     = {32};
-  p.sampler              = "ddim";
-  p.num_inference_steps  = 3;
-  return models::PolicyConfig::from_json(p.to_json(), "tiny " + regime);
-}
+models::PolicyConfig tiny(const std::string& regime) { return tiny_regime_policy(regime); }
 
 TEST(PolicyConfig, RegimesRoundTripAndConditionWidths) {
   for (const char* r : {"state", "image", "privileged"}) {
@@ -171,17 +157,7 @@ TEST(ObsFeed, ModalityDropoutRateAndInferenceMasks) {
   }
 }
 
-TrainConfig tiny_train(int threads) {
-  TrainConfig c;
-  c.batch_size       = 4;
-  c.steps            = 4;
-  c.warmup_steps     = 1;
-  c.checkpoint_every = 2;
-  c.log_every        = 1;
-  c.seed             = 11;
-  c.threads          = threads;
-  return c;
-}
+TrainConfig tiny_train(int threads) { return tiny_regime_train(threads); }
 
 using test::slurp;
 

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <span>
+#include <string>
 #include <vector>
 
 #include "common/shared_data.h"
@@ -15,6 +16,40 @@
 namespace loom::runtime {
 
 inline const Task& pusht() { return task("pusht"); }
+
+// A policy small enough for tests in any regime and backbone (DDIM 3 at inference).
+inline models::PolicyConfig tiny_regime_policy(const std::string& regime, const std::string& backbone = "unet") {
+  models::PolicyConfig p;
+  p.regime                = regime;
+  p.backbone              = backbone;
+  p.unet.down_dims        = {16, 32, 64};
+  p.unet.step_embed_dim   = 32;
+  p.image.width           = 16;
+  p.fusion.d_model        = 32;
+  p.fusion.heads          = 4;
+  p.fusion.layers         = 1;
+  p.fusion.ffn_dim        = 64;
+  p.fusion.state_mlp      = {32};
+  p.transformer.n_layer   = 1;
+  p.transformer.n_emb     = 32;
+  p.transformer.p_drop_attn = 0.3f;  // large, so masks that differ show in every test
+  p.sampler               = "ddim";
+  p.num_inference_steps   = 3;
+  return models::PolicyConfig::from_json(p.to_json(), "tiny " + regime + " " + backbone);
+}
+
+// 4 steps of batch 4, a checkpoint every 2 and a metrics line every step.
+inline TrainConfig tiny_regime_train(int threads) {
+  TrainConfig c;
+  c.batch_size       = 4;
+  c.steps            = 4;
+  c.warmup_steps     = 1;
+  c.checkpoint_every = 2;
+  c.log_every        = 1;
+  c.seed             = 11;
+  c.threads          = threads;
+  return c;
+}
 
 // PushT training data from raw Zarr arrays: the first n_episodes of `ends`.
 inline TrainingData pusht_data(const std::vector<float>& state5, const std::vector<float>& keypoint,
