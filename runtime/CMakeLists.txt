@@ -2,7 +2,7 @@
 # below it one library per concern, each depending only on the ones before it:
 #   data (named fields, windows, observation feeding) <- task (adapters) <- eval (policy runner,
 #   rollouts) <- train (training step, loop, run directory, periodic eval) <- study; dist (the job's
-#   processes and collectives) is used by train.
+#   processes and collectives) is used by eval and train.
 add_library(loom_runtime_core STATIC threads.cpp tbb_parallel.cpp)
 target_link_libraries(loom_runtime_core PUBLIC loom_common loom_graph loom_envs TBB::tbb PRIVATE loom_warnings)
 
@@ -12,9 +12,6 @@ target_link_libraries(loom_runtime_data PUBLIC loom_runtime_core loom_models loo
 add_library(loom_runtime_task STATIC task/task.cpp task/task_pusht.cpp task/task_clothfold.cpp)
 target_link_libraries(loom_runtime_task PUBLIC loom_runtime_data PRIVATE loom_warnings)
 
-add_library(loom_runtime_eval STATIC eval/policy_runner.cpp eval/rollout.cpp)
-target_link_libraries(loom_runtime_eval PUBLIC loom_runtime_task PRIVATE loom_warnings)
-
 # The job's processes and loom's deterministic collectives (MPI when built with it: issue 27).
 add_library(loom_runtime_dist STATIC dist/communicator.cpp)
 target_link_libraries(loom_runtime_dist PUBLIC loom_common PRIVATE loom_warnings)
@@ -22,6 +19,9 @@ if(MPI_C_FOUND)
   target_link_libraries(loom_runtime_dist PRIVATE MPI::MPI_C)
   target_compile_definitions(loom_runtime_dist PRIVATE LOOM_HAVE_MPI)
 endif()
+
+add_library(loom_runtime_eval STATIC eval/policy_runner.cpp eval/rollout.cpp)
+target_link_libraries(loom_runtime_eval PUBLIC loom_runtime_task loom_runtime_dist PRIVATE loom_warnings)
 
 add_library(loom_runtime_train STATIC train/train_config.cpp train/train_step.cpp train/run_dir.cpp train/training_data.cpp
   train/periodic_eval.cpp train/trainer.cpp train/run_config.cpp)

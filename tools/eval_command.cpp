@@ -18,6 +18,7 @@
 #include "common/config.h"
 #include "common/presets.h"
 #include "common/error.h"
+#include "runtime/dist/communicator.h"
 #include "graph/safetensors.h"
 #include "runtime/eval/policy_runner.h"
 #include "runtime/eval/rollout.h"
@@ -74,6 +75,7 @@ struct EvalOptions {
   std::map<std::string, CLI::Option*> given;
   std::string              out;
   bool                     quiet = false;
+  int                      shards = 0;  // episode batches (0: one per rank); the result depends on it, not on the ranks
 };
 
 // The task's protocol as settings.
@@ -160,10 +162,13 @@ runtime::Task task_to_evaluate(const EvalOptions& opts) {
 }
 
 void run_eval(const EvalOptions& opts) {
+  // Under mpirun -np N each rank evaluates its share of the episodes; rank 0 reports them all.
+  const auto& comm = runtime::dist::Communicator::world();
+  if (comm.rank() > 0 && spdlog::get_level() < spdlog::level::warn) spdlog::set_level(spdlog::level::warn);
   const runtime::Task   task     = task_to_evaluate(opts);
   const EvalSettings    o        = resolve_settings(opts, task.protocol);
   const runtime::EvalProtocol protocol = with_settings(task.protocol, o);
-  if (!opts.out.empty()) {  // checked before the evaluation runs, not after
+  if (!opts.out.empty() && comm.rank() == 0) {  // checked before the evaluation runs, not after
     ensure_output_dir(opts.out, "--out");
     remove_stale_temps_in(opts.out);  // eval.json's and the videos' of a killed evaluation
     remove_stale_temps_in(std::filesystem::path(opts.out) / "videos");
@@ -179,21 +184,45 @@ void run_eval(const EvalOptions& opts) {
   }
   const int n     = o.test_episodes + o.train_episodes;
   if (n < 1) fail("--test-episodes plus --train-episodes must be at least 1");
+  // Shards: the episodes as S contiguous batches (dist::share_of), each rank running S / N of them
+  // one after another. Each episode's result depends on its batch's size (kernel rounding), so S
+  // fixes the result: N ranks give the bits of one process with --shards S.
+  const int shards = opts.shards > 0 ? opts.shards : comm.size();
+  if (shards > n) fail("--shards {} (or ranks) for {} episodes: at most one shard per episode", shards, n);
+  if (shards % comm.size() != 0) fail("--shards {} does not split over the job's {} ranks: use a multiple", shards, comm.size());
+  comm.barrier();  // rank 0 has prepared --out
   std::optional<runtime::PolicyRunner> policy;
   runtime::EvalResult                  r;
-  if (opts.expert) {
-    spdlog::info("evaluating task {}'s scripted expert ({}) on {} episodes of {}", task.name, task.expert_name, n,
-                 opts.dataset);
-    r = runtime::evaluate_expert(task, protocol, cfg);
-  } else {
-    policy.emplace(opts.checkpoint, n, runtime::max_threads());
-    if (!o.sampler.empty() || o.inference_steps > 0)
-      policy->set_sampler(o.sampler.empty() ? policy->config().sampler : o.sampler,
-                          o.inference_steps > 0 ? o.inference_steps : policy->config().num_inference_steps);
-    spdlog::info("evaluating {} (step {}) on {} episodes, {} {} steps", opts.checkpoint, policy->train_step(), n,
-                 policy->config().sampler, policy->config().num_inference_steps);
-    r = runtime::evaluate(task, protocol, *policy, cfg);
+  const int                            here = shards / comm.size();
+  for (int j = 0; j < here; ++j) {
+    const auto part   = runtime::dist::share_of(static_cast<std::size_t>(n), comm.rank() * here + j, shards);
+    cfg.first_episode = part.first;
+    cfg.episode_count = static_cast<int>(part.count);
+    runtime::EvalResult done;
+    if (opts.expert) {
+      if (j == 0)
+        spdlog::info("evaluating task {}'s scripted expert ({}) on {} episodes of {}", task.name, task.expert_name, n,
+                     opts.dataset);
+      done = runtime::evaluate_expert(task, protocol, cfg);
+    } else {
+      policy.emplace(opts.checkpoint, static_cast<int>(part.count), runtime::max_threads());
+      if (!o.sampler.empty() || o.inference_steps > 0)
+        policy->set_sampler(o.sampler.empty() ? policy->config().sampler : o.sampler,
+                            o.inference_steps > 0 ? o.inference_steps : policy->config().num_inference_steps);
+      if (j == 0)
+        spdlog::info("evaluating {} (step {}) on {} episodes{}, {} {} steps", opts.checkpoint, policy->train_step(), n,
+                     shards > 1 ? fmt::format(" in {} shards", shards) : "", policy->config().sampler,
+                     policy->config().num_inference_steps);
+      done = runtime::evaluate(task, protocol, *policy, cfg);
+    }
+    r.episodes.insert(r.episodes.end(), done.episodes.begin(), done.episodes.end());
+    r.seconds += done.seconds;
+    r.policy_seconds += done.policy_seconds;
+    r.env_seconds += done.env_seconds;
   }
+  runtime::summarize(r, protocol);
+  r = runtime::gather_evaluation(comm, r, protocol);
+  if (comm.rank() > 0) return;
   if (!opts.quiet) {  // per episode: seed (group seed and episode), split, score, the tracked maxima, success, steps
     std::printf("%-8s %-6s %7s", r.grouped ? "seed/ep" : "seed", "split", "score");
     std::vector<int> width;  // each tracked field's column: its name's width, at least 9
@@ -256,6 +285,11 @@ RunFn add_eval_command(CLI::App& root) {
   cmd->add_option("--dataset", opt->dataset, "With --expert: the demonstrations (loom HDF5) whose env, split and expert are used")
       ->check(CLI::ExistingFile)
       ->needs(expert);
+  cmd->add_option("--shards", opt->shards,
+                  "Evaluate the episodes as this many batches, one after another (default: one per MPI rank, so 1 "
+                  "alone); under mpirun each rank takes shards / ranks of them, and the result equals one process with "
+                  "the same --shards")
+      ->check(CLI::Range(1, 100000));
   auto& f   = opt->flags;
   auto  add = [&](const char* name, auto& field, const char* help) {
     auto* o = cmd->add_option(name, field, help);

@@ -44,17 +44,15 @@ std::string subcommand_names(const CLI::App& app) {
   return names;
 }
 
-// In a job of several processes, each line names its rank, and ranks past 0 log warnings and
-// errors only (rank 0 reports the run).
+// In a job of several processes, each line names its rank (a command whose ranks would repeat
+// each other's lines, as data-parallel `loom train`, quiets ranks past 0 itself).
 void setup_logging(const std::string& level) {
   const auto& comm   = loom::runtime::dist::Communicator::world();
   auto        logger = spdlog::stderr_color_mt("loom");
   spdlog::set_default_logger(logger);
   spdlog::set_pattern(comm.distributed() ? fmt::format("[%H:%M:%S.%e] [rank {}] [%^%l%$] %v", comm.rank())
                                          : std::string("[%H:%M:%S.%e] [%^%l%$] %v"));
-  auto lvl = spdlog::level::from_str(level);
-  if (comm.rank() > 0 && lvl < spdlog::level::warn) lvl = spdlog::level::warn;
-  spdlog::set_level(lvl);
+  spdlog::set_level(spdlog::level::from_str(level));
 }
 
 std::string error_prefix() {
@@ -89,6 +87,11 @@ int main(int argc, char** argv) {
     if (app.get_subcommands().empty())
       throw CLI::RequiredError("a subcommand (one of: " + subcommand_names(app) + ")");
     setup_logging(log_level);
+    // Only these commands know how to share work between ranks; any other would run N times over
+    // the same output files.
+    const std::string cmd = app.get_subcommands().front()->get_name();
+    if (loom::runtime::dist::Communicator::world().distributed() && cmd != "train" && cmd != "study" && cmd != "eval")
+      loom::fail("`loom {}` runs in one process: start it without mpirun (train, study and eval run across ranks)", cmd);
     const loom::runtime::ThreadLimit limit(threads);
     runs.at(app.get_subcommands().front())();
   } catch (const CLI::CallForHelp&) {

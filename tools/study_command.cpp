@@ -1,11 +1,13 @@
 // `loom study`: the sample-efficiency study (runtime/study/study.h). Every run is a directory
 // <out>/<regime>/demos<N>/seed<S>/; rerunning skips finished runs and resumes interrupted ones;
 // the report (results.md, plots/*.png) is rebuilt at the end, or alone with --report-only.
+// Under mpirun -np N the runs are spread over the ranks (runtime/study/study.h).
 #include <spdlog/spdlog.h>
 
 #include <sstream>
 
 #include "common/error.h"
+#include "runtime/dist/communicator.h"
 #include "runtime/study/study.h"
 #include "runtime/task/task.h"
 #include "tools/command.h"
@@ -52,7 +54,9 @@ std::vector<T> split_numbers(const std::string& s, const std::string& flag, T mi
 }
 
 void run_study_command(StudyOptions& o) {
+  const auto& comm = runtime::dist::Communicator::world();
   if (!o.report_only.empty()) {
+    if (comm.rank() > 0) return;  // one process writes the report
     runtime::write_study_report(o.report_only);
     spdlog::info("wrote {}/results.md and {}/plots/", o.report_only, o.report_only);
     return;
@@ -64,11 +68,15 @@ void run_study_command(StudyOptions& o) {
       fail("--regimes: '{}' is not one of state, image, privileged", r);
   o.cfg.demos = split_numbers<std::int64_t>(o.demos, "--demos", 1);
   o.cfg.seeds = split_numbers<std::uint64_t>(o.seeds, "--seeds", 0);
-  const auto status = runtime::run_study(o.cfg);
+  const auto status = runtime::run_study(o.cfg, comm);
   int        skipped = 0;
   for (const auto& s : status) skipped += s.skipped;
-  spdlog::info("study done: {} runs ({} already finished), report in {}/results.md", status.size(), skipped,
-               o.cfg.out.string());
+  if (comm.distributed())
+    spdlog::info("study done: this rank's {} runs ({} already finished); report in {}/results.md", status.size(),
+                 skipped, o.cfg.out.string());
+  else
+    spdlog::info("study done: {} runs ({} already finished), report in {}/results.md", status.size(), skipped,
+                 o.cfg.out.string());
 }
 
 }  // namespace

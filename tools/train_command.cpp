@@ -52,6 +52,8 @@ void run_train(const TrainOptions& o) {
   train.eval = o.eval.applied_to(train.eval);
   // Launched as N ranks (mpirun -np N): unless the config says otherwise, one shard of the batch per rank.
   const auto& comm = runtime::dist::Communicator::world();
+  // Every rank trains the same run: rank 0 reports it, the others only warn and fail.
+  if (comm.rank() > 0 && spdlog::get_level() < spdlog::level::warn) spdlog::set_level(spdlog::level::warn);
   if (comm.distributed() && train.batch_shards == 1) {
     train.batch_shards = comm.size();
     spdlog::info("{} ranks: train.batch_shards = {} (the run equals `loom train --set train.batch_shards={}` in one "

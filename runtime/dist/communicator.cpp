@@ -141,6 +141,29 @@ void Communicator::all_gather(std::span<const std::byte> mine, std::span<std::by
 #endif
 }
 
+std::vector<std::string> Communicator::all_gather_bytes(const std::string& mine) const {
+  if (!mpi_ || size_ == 1) return {mine};
+  std::vector<std::string> out(static_cast<std::size_t>(size_));
+#ifdef LOOM_HAVE_MPI
+  const std::uint64_t        n = mine.size();
+  std::vector<std::uint64_t> sizes(static_cast<std::size_t>(size_));
+  all_gather(std::as_bytes(std::span(&n, 1)), std::as_writable_bytes(std::span(sizes)));
+  std::vector<int> counts(sizes.size()), displs(sizes.size());
+  std::size_t      total = 0;
+  for (std::size_t r = 0; r < sizes.size(); ++r) {
+    LOOM_CHECK(total + sizes[r] <= static_cast<std::size_t>(INT_MAX), "all_gather_bytes: {} bytes", total + sizes[r]);
+    displs[r] = static_cast<int>(total);
+    counts[r] = static_cast<int>(sizes[r]);
+    total += sizes[r];
+  }
+  std::string all(total, '\0');
+  MPI_Allgatherv(mine.data(), static_cast<int>(n), MPI_BYTE, all.data(), counts.data(), displs.data(), MPI_BYTE,
+                 MPI_COMM_WORLD);
+  for (std::size_t r = 0; r < sizes.size(); ++r) out[r] = all.substr(static_cast<std::size_t>(displs[r]), sizes[r]);
+#endif
+  return out;
+}
+
 void Communicator::barrier() const {
 #ifdef LOOM_HAVE_MPI
   if (mpi_ && size_ > 1) MPI_Barrier(MPI_COMM_WORLD);

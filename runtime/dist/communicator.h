@@ -19,6 +19,7 @@
 #include <cstdint>
 #include <span>
 #include <string>
+#include <vector>
 
 namespace loom::runtime::dist {
 
@@ -41,6 +42,8 @@ class Communicator {
   void ordered_sum(std::span<const float> mine, int shards_here, std::span<float> out) const;
   // all = every rank's `mine` (the same size on every rank) in rank order.
   void all_gather(std::span<const std::byte> mine, std::span<std::byte> all) const;
+  // Every rank's bytes, any size each, in rank order.
+  std::vector<std::string> all_gather_bytes(const std::string& mine) const;
   void barrier() const;
 
  private:
@@ -73,5 +76,14 @@ bool launched_by_mpi();
 
 // Whether this build can run across processes.
 bool built_with_mpi();
+
+// Rank `rank` of `ranks`' contiguous share of `items` (first, count): shares differ by at most one.
+struct Share {
+  std::size_t first = 0, count = 0;
+};
+inline Share share_of(std::size_t items, int rank, int ranks) {
+  const auto r = static_cast<std::size_t>(rank), n = static_cast<std::size_t>(ranks);
+  return {items * r / n, items * (r + 1) / n - items * r / n};
+}
 
 }  // namespace loom::runtime::dist

@@ -151,7 +151,8 @@ void PolicyRunner::act(std::span<const float> obs, std::span<float> actions, std
   act(f, actions, seed, call);
 }
 
-void PolicyRunner::act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
+void PolicyRunner::act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call,
+                       Part part) {
   Impl&             m  = *impl_;
   const auto&       c  = m.cfg;
   const std::size_t b  = static_cast<std::size_t>(m.batch);
@@ -178,7 +179,16 @@ void PolicyRunner::act(const FieldBatch& obs, std::span<float> actions, std::uin
   const graph::Tensor eps_t = m.split_film ? m.trunk.eps_hat : m.den.eps_hat;
 
   graph::Rng rng = graph::Rng(seed).split("sample").split(call);
-  for (float& v : m.x) v = rng.normal();
+  // The whole batch's draws in sample order, this part's rows kept.
+  const std::size_t of = part.of == 0 ? b : part.of;
+  LOOM_CHECK(part.first + b <= of, "act: part [{}, {}) outside a batch of {}", part.first, part.first + b, of);
+  const std::size_t per = m.x.size() / b, skip_before = part.first * per, skip_after = (of - part.first - b) * per;
+  auto draw = [&](std::vector<float>& dst) {
+    for (std::size_t i = 0; i < skip_before; ++i) (void)rng.normal();
+    for (float& v : dst) v = rng.normal();
+    for (std::size_t i = 0; i < skip_after; ++i) (void)rng.normal();
+  };
+  draw(m.x);
   for (int t : m.sched.inference_timesteps(c.num_inference_steps)) {
     std::copy(m.x.begin(), m.x.end(), m.prog->input(noisy).begin());
     if (m.split_film) models::sum_film(m.step_film, m.film_w, t, m.call_film, m.prog->input(m.trunk.film));
@@ -189,7 +199,7 @@ void PolicyRunner::act(const FieldBatch& obs, std::span<float> actions, std::uin
     if (c.sampler == "ddim") {
       m.sched.ddim_step(eps, t, m.x, m.next, c.num_inference_steps);
     } else {
-      for (float& v : m.noise) v = rng.normal();
+      draw(m.noise);
       m.sched.ddpm_step(eps, t, m.x, m.noise, m.next, c.num_inference_steps);
     }
     m.x.swap(m.next);

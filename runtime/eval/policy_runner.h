@@ -54,7 +54,16 @@ class PolicyRunner {
   // (sample-major, oldest step first) in raw units (images u8 [S, S, 3]); a privileged policy's
   // state, absent at inference, is not read. The observation encoder runs once per call, the
   // denoiser once per sampling step. Sampling noise comes from Rng(seed).split(call).
-  void act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call);
+  // part: this batch is samples [first, first + B) of a batch of `of` samples (an evaluation's
+  // episodes spread over processes): the noise is that batch's, drawn in full, for these samples.
+  struct Part {
+    std::size_t first = 0;
+    std::size_t of    = 0;  // 0: the batch is the whole batch
+  };
+  void act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call, Part part);
+  void act(const FieldBatch& obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call) {
+    act(obs, actions, seed, call, Part{});
+  }
   // State policies: obs [B, To, obs_dim] raw.
   void act(std::span<const float> obs, std::span<float> actions, std::uint64_t seed, std::uint64_t call);
   // The policy inputs act() reads ("state"; "image" and "agent_pos" for image and privileged policies).

@@ -64,12 +64,15 @@ nlohmann::json EvalResult::to_json() const {
 }
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options) {
-  const auto& pc = policy.config();
-  if (policy.batch() != protocol.episodes())
-    fail("policy batch {} != {} evaluation episodes", policy.batch(), protocol.episodes());
+  const auto& pc    = policy.config();
+  const auto  total = static_cast<std::size_t>(protocol.episodes());
+  const int   count = options.episode_count < 0 ? static_cast<int>(total - std::min(total, options.first_episode))
+                                                 : options.episode_count;
+  if (policy.batch() != count) fail("policy batch {} != {} evaluation episodes", policy.batch(), count);
+  const PolicyRunner::Part part{options.first_episode, total};
   const ActionSource source{pc.n_obs_steps, pc.n_action_steps, policy.inputs(),
-                            [&](const FieldBatch& obs, std::span<float> actions, std::uint64_t call) {
-                              policy.act(obs, actions, options.sample_seed, call);
+                            [&, part](const FieldBatch& obs, std::span<float> actions, std::uint64_t call) {
+                              policy.act(obs, actions, options.sample_seed, call, part);
                             },
                             /*bind=*/{}};
   return evaluate(policy_task(task, pc), protocol, source, options);  // its "state" as it trained on it
@@ -153,9 +156,19 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   if (!protocol.train_seeds && protocol.train_episodes > 0)
     fail("task {} has no train-seed episodes (its evaluation draws only evaluation variations); got {}", task.name,
          protocol.train_episodes);
-  const std::vector<std::uint64_t> seeds = protocol.seeds();
-  const int                        n     = static_cast<int>(seeds.size());
-  if (n == 0) fail("evaluation needs at least one episode");
+  const std::vector<std::uint64_t> all_seeds = protocol.seeds();
+  if (all_seeds.empty()) fail("evaluation needs at least one episode");
+  // The range of the protocol's episodes this evaluation runs (all of them by default).
+  const std::size_t first = options.first_episode;
+  if (first >= all_seeds.size() || (options.episode_count >= 0 && first + static_cast<std::size_t>(options.episode_count) > all_seeds.size()) || options.episode_count == 0)
+    fail("evaluation: episodes [{}, {}) outside the protocol's {}", first,
+         options.episode_count < 0 ? all_seeds.size() : first + static_cast<std::size_t>(options.episode_count),
+         all_seeds.size());
+  const std::vector<std::uint64_t> seeds(all_seeds.begin() + static_cast<std::ptrdiff_t>(first),
+                                         options.episode_count < 0
+                                             ? all_seeds.end()
+                                             : all_seeds.begin() + static_cast<std::ptrdiff_t>(first + static_cast<std::size_t>(options.episode_count)));
+  const int n = static_cast<int>(seeds.size());
   if (protocol.max_steps < 1) fail("evaluation: max_steps must be >= 1, got {}", protocol.max_steps);
   if (source.n_obs_steps < 1 || source.n_action_steps < 1) fail("evaluation: n_obs_steps and n_action_steps must be >= 1");
   if (options.videos < 0 || options.videos > protocol.test_episodes)
@@ -207,13 +220,18 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   for (std::size_t i = 0; i < static_cast<std::size_t>(n); ++i) {
     auto& e = r.episodes[i];
     e.seed  = seeds[i];
-    e.test  = static_cast<int>(i) < protocol.test_episodes;
-    if (e.test) std::tie(e.group_seed, e.group_episode) = protocol.test_group(static_cast<int>(i));
+    const int k = static_cast<int>(first + i);  // the episode's index in the protocol
+    e.test  = k < protocol.test_episodes;
+    if (e.test) std::tie(e.group_seed, e.group_episode) = protocol.test_group(k);
     for (std::size_t m = 0; m < max_fields.size(); ++m) e.maxima.emplace_back(protocol.episode_max[m].second, max_fields[m][i]);
   }
 
   tbb::flow::graph       g;
-  std::vector<Recording> rec(static_cast<std::size_t>(options.videos));
+  // The range's share of the first `videos` test episodes (local index i is episode first + i).
+  const std::size_t      n_videos = static_cast<std::size_t>(options.videos) > first
+                                        ? std::min(static_cast<std::size_t>(options.videos) - first, seeds.size())
+                                        : 0;
+  std::vector<Recording> rec(n_videos);
   const std::size_t frame_bytes = static_cast<std::size_t>(options.video_size) * static_cast<std::size_t>(options.video_size) * 3;
   for (std::size_t v = 0; v < rec.size(); ++v) {
     if (v == 0) std::filesystem::create_directories(options.video_dir);
@@ -282,6 +300,14 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   g.wait_for_all();  // rethrows an exception from any node
   for (auto& rv : rec) rv.writer->finish();
 
+  summarize(r, protocol);
+  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return r;
+}
+
+void summarize(EvalResult& r, const EvalProtocol& protocol) {
+  r.failed_episodes = 0;
+  r.test_mean_score = r.test_success_rate = r.train_mean_score = r.train_success_rate = 0;
   double ts = 0, tsucc = 0, rs = 0, rsucc = 0;
   int    nt = 0, nr = 0;
   for (const auto& e : r.episodes) {
@@ -300,8 +326,37 @@ EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const Action
   }
   r.test_stats    = ScoreStats::of(all);
   r.test_stats_ok = ScoreStats::of(ok);
-  r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return r;
+}
+
+EvalResult gather_evaluation(const dist::Communicator& comm, const EvalResult& mine, const EvalProtocol& protocol) {
+  if (!comm.distributed()) return mine;
+  // Episodes as CBOR (doubles as their 8 bytes, so the gathered scores are exactly the computed ones).
+  nlohmann::json eps = nlohmann::json::array();
+  for (const auto& e : mine.episodes) {
+    nlohmann::json maxima = nlohmann::json::array();
+    for (const auto& [name, v] : e.maxima) maxima.push_back({name, v});
+    eps.push_back({e.seed, e.group_seed, e.group_episode, e.test, e.score, e.success, e.failed, e.steps, maxima});
+  }
+  const auto     cbor = nlohmann::json::to_cbor(eps);
+  EvalResult     all  = mine;
+  all.episodes.clear();
+  for (const auto& bytes : comm.all_gather_bytes(std::string(cbor.begin(), cbor.end()))) {
+    for (const auto& j : nlohmann::json::from_cbor(bytes)) {
+      EpisodeResult e;
+      e.seed          = j[0].get<std::uint64_t>();
+      e.group_seed    = j[1].get<std::uint64_t>();
+      e.group_episode = j[2].get<int>();
+      e.test          = j[3].get<bool>();
+      e.score         = j[4].get<double>();
+      e.success       = j[5].get<bool>();
+      e.failed        = j[6].get<bool>();
+      e.steps         = j[7].get<int>();
+      for (const auto& m : j[8]) e.maxima.emplace_back(m[0].get<std::string>(), m[1].get<double>());
+      all.episodes.push_back(std::move(e));
+    }
+  }
+  summarize(all, protocol);
+  return all;
 }
 
 EvalResult evaluate_expert(const Task& task, const EvalProtocol& protocol, const EvalOptions& options) {

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "runtime/data/field_batch.h"
+#include "runtime/dist/communicator.h"
 #include "runtime/eval/policy_runner.h"
 #include "runtime/task/task.h"
 
@@ -34,6 +35,12 @@ struct EvalOptions {
   int                   videos     = 0;
   std::filesystem::path video_dir;
   int                   video_size = 256;  // px, square
+  // Only episodes [first_episode, first_episode + episode_count) of the protocol's list (test, then
+  // train), as one batch: a process's share of an evaluation spread over ranks. Every episode's
+  // result is the one the whole evaluation gives it (its env seed, the whole batch's sampling noise
+  // for it: PolicyRunner::Part). episode_count < 0: to the end. Videos: those of the range.
+  std::size_t first_episode = 0;
+  int         episode_count = -1;
 };
 
 struct EpisodeResult {
@@ -87,7 +94,13 @@ struct ActionSource {
 
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, const ActionSource& source,
                     const EvalOptions& options = {});
-// A trained policy; its batch must equal the protocol's number of episodes.
+// The means, rates, failure count and score statistics of r.episodes (test first, then train).
+void summarize(EvalResult& r, const EvalProtocol& protocol);
+// An evaluation spread over a job's ranks (each evaluated its dist::share_of the protocol's
+// episodes with EvalOptions' range): every rank's episodes in rank order, so the protocol's order,
+// summarized; the same on every rank. Timing: this rank's.
+EvalResult gather_evaluation(const dist::Communicator& comm, const EvalResult& mine, const EvalProtocol& protocol);
+// A trained policy; its batch must equal the number of episodes evaluated (options' range).
 EvalResult evaluate(const Task& task, const EvalProtocol& protocol, PolicyRunner& policy, const EvalOptions& options = {});
 // The task's scripted expert (Task::expert) on the protocol's episodes, one action per env step;
 // an error naming the task when it has none.

@@ -30,13 +30,15 @@ fs::path study_run_dir(const fs::path& out, const std::string& regime, std::int6
   return out / regime / ("demos" + std::to_string(demos)) / ("seed" + std::to_string(seed));
 }
 
-std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
+std::vector<StudyRunStatus> run_study(const StudyConfig& cfg, const dist::Communicator& comm) {
+  const bool lead = comm.rank() == 0;
   const Task task = task_for_dataset(cfg.task, cfg.dataset);
   if (cfg.regimes.empty() || cfg.demos.empty() || cfg.seeds.empty())
     fail("a study needs at least one regime, one demonstration count and one seed");
   const int  threads = cfg.threads > 0 ? cfg.threads : max_threads();
   const auto reader  = envs::DatasetReader::open(cfg.dataset);
-  ensure_output_dir(cfg.out, "--out");
+  if (lead) ensure_output_dir(cfg.out, "--out");
+  comm.barrier();
   // Every regime's resolved config first, so a bad one fails before any run starts.
   std::vector<std::pair<models::PolicyConfig, TrainConfig>> configs;
   nlohmann::json                                            evals = nlohmann::json::object();
@@ -54,10 +56,10 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
   nlohmann::json study = {{"task", cfg.task},   {"regimes", cfg.regimes}, {"demos", cfg.demos},
                           {"seeds", cfg.seeds}, {"config", cfg.config},   {"backbone", cfg.backbone}, {"set", cfg.sets},   {"steps", or_null(cfg.steps)},
                           {"batch", or_null(cfg.batch)}, {"warmup_steps", or_null(cfg.warmup_steps)}, {"eval", evals}, {"dataset", cfg.dataset.string()}};
-  write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
+  if (lead) write_file_atomically(cfg.out / "study.json", study.dump(2) + "\n");
 
   // The scripted expert on the evaluation episodes (the first regime's settings; the sampler does not apply).
-  if (task.expert && !fs::exists(cfg.out / "expert" / "eval.json")) {
+  if (lead && task.expert && !fs::exists(cfg.out / "expert" / "eval.json")) {
     const PeriodicEvalConfig& e = configs.front().second.eval;
     spdlog::info("the scripted expert on the {} evaluation episodes", e.test_episodes + e.train_episodes);
     auto j = evaluate_expert(task, eval_protocol(task, e)).to_json();
@@ -70,6 +72,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
 
   std::vector<StudyRunStatus> status;
   const std::size_t           total = cfg.regimes.size() * cfg.demos.size() * cfg.seeds.size();
+  std::size_t                 run_index = 0;  // 1-based position of the run in the study's order
   for (std::size_t ri = 0; ri < cfg.regimes.size(); ++ri) {
     const auto& regime = cfg.regimes[ri];
     auto& [policy, train] = configs[ri];
@@ -78,7 +81,8 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
       TrainingData data;  // read once per demo count, only if a run needs it
       for (const std::uint64_t seed : cfg.seeds) {
         const fs::path dir = study_run_dir(cfg.out, regime, n, seed);
-        const auto     idx = status.size() + 1;
+        const auto     idx = ++run_index;
+        if ((idx - 1) % static_cast<std::size_t>(comm.size()) != static_cast<std::size_t>(comm.rank())) continue;
         if (fs::exists(dir / "eval.json")) {
           spdlog::info("[{}/{}] {}: finished, skipped", idx, total, dir.string());
           status.push_back({dir, true});
@@ -94,7 +98,7 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
           if (p.step % every == 0 || p.step == p.total)
             spdlog::info("  step {}/{}  loss {:.4f}  {:.1f} steps/s", p.step, p.total, p.loss, p.steps_per_s);
         };
-        train_policy(task, policy, train, data, dir, /*resume=*/true, hooks);
+        train_policy(task, policy, train, data, dir, /*resume=*/true, hooks, dist::Communicator::single());
         // The final evaluation of the EMA weights, with the study's evaluation settings.
         // The last periodic eval already evaluated this checkpoint with these settings: reuse it.
         const fs::path last = fs::path(eval_checkpoint_path(dir, train.steps)).replace_extension(".eval.json");
@@ -120,7 +124,8 @@ std::vector<StudyRunStatus> run_study(const StudyConfig& cfg) {
       }
     }
   }
-  write_study_report(cfg.out);
+  comm.barrier();  // every rank's runs are finished
+  if (lead) write_study_report(cfg.out);
   return status;
 }
 

@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "runtime/dist/communicator.h"
 #include "runtime/train/periodic_eval.h"
 
 namespace loom::runtime {
@@ -48,8 +49,14 @@ struct StudyRunStatus {
   bool                  skipped = false;  // already had eval.json
 };
 
-// Runs (or resumes, or skips) every run, then writes the report. Returns one status per run.
-std::vector<StudyRunStatus> run_study(const StudyConfig& cfg);
+// Runs (or resumes, or skips) every run, then writes the report. Returns one status per run this
+// process took. In a job of N ranks (mpirun -np N loom study), run i of the study's order
+// (regimes, then demonstration counts, then seeds) is rank i mod N's, trained and evaluated by that
+// rank alone with its own threads; a run's result does not depend on which rank ran it, so a rerun
+// on any rank count skips the finished runs and resumes the others. Rank 0 writes study.json and
+// the expert's evaluation, and the report once every rank has finished.
+std::vector<StudyRunStatus> run_study(const StudyConfig& cfg,
+                                      const dist::Communicator& comm = dist::Communicator::single());
 
 // Rebuilds <out>/results.md and <out>/plots/*.png from the run directories (`--report-only`).
 // Throws loom::Error if no finished run is found.

@@ -14,6 +14,8 @@
 #include "common/error.h"
 #include "graph/rng.h"
 #include "runtime/dist/communicator.h"
+#include "runtime/eval/policy_runner.h"
+#include "runtime/eval/rollout.h"
 #include "runtime/train/train_config.h"
 #include "tests/runtime/two_demos.h"
 #include "tests/test_util.h"
@@ -129,6 +131,54 @@ TEST(DataParallel, ShardedBatchEqualsTheWholeBatchUpToRounding) {
       for (std::size_t i = 0; i < whole.losses.size(); ++i)
         EXPECT_NEAR(part.losses[i], whole.losses[i], 1e-5 * std::fabs(whole.losses[i])) << what << ", step " << i + 1;
     }
+  }
+}
+
+// An evaluation in parts (`loom eval --shards`, or spread over ranks): each part runs a range of
+// the episodes as its own batch, with its env seeds and the whole batch's sampling noise for its
+// rows. loom's kernels do not promise the same bits for another batch size (vector tails fall
+// elsewhere), so a part's episodes equal the whole evaluation's up to rounding, not bit for bit;
+// `loom eval --shards S` makes S parts in one process exactly what S ranks compute (MpiCli.*).
+TEST(DataParallel, AnEvaluationInPartsMatchesTheWholeEvaluationUpToRounding) {
+  if (world().rank() != 0) GTEST_SKIP() << "one-process case: rank 0 runs it";
+  const auto root = test::scratch_dir();
+  EvalProtocol protocol = pusht().protocol;
+  protocol.test_episodes  = 5;
+  protocol.train_episodes = 2;
+  protocol.max_steps      = 24;
+  for (const std::string regime : {"state", "image"}) {
+    const auto policy = tiny_regime_policy(regime);
+    train_policy(pusht(), policy, tiny_regime_train(2), two_demos(policy.uses_images()), root / regime, false);
+    auto evaluate_range = [&](std::size_t first, int count) {
+      PolicyRunner runner(root / regime / "checkpoint.safetensors", count, 2);
+      runner.set_sampler("ddpm", 4);  // per-step noise too
+      EvalOptions o;
+      o.first_episode = first;
+      o.episode_count = count;
+      return evaluate(pusht(), protocol, runner, o);
+    };
+    const auto whole = evaluate_range(0, 7);
+    EvalResult parts = evaluate_range(0, 3);
+    for (const auto& e : evaluate_range(3, 4).episodes) parts.episodes.push_back(e);
+    ASSERT_EQ(parts.episodes.size(), whole.episodes.size());
+    for (std::size_t i = 0; i < whole.episodes.size(); ++i) {
+      const auto &p = parts.episodes[i], &w = whole.episodes[i];
+      EXPECT_EQ(p.seed, w.seed) << regime << " " << i;
+      EXPECT_EQ(p.test, w.test) << regime << " " << i;
+      EXPECT_EQ(p.steps, w.steps) << regime << " " << i;
+      EXPECT_NEAR(p.score, w.score, 1e-4) << regime << " " << i;
+    }
+    EXPECT_GT(whole.test_mean_score, 0.0) << regime << ": a score of 0 everywhere would compare nothing";
+    // Another sampling seed changes the episodes by more than that tolerance (the test can fail).
+    PolicyRunner other(root / regime / "checkpoint.safetensors", 7, 2);
+    other.set_sampler("ddpm", 4);
+    EvalOptions o;
+    o.sample_seed = 1;
+    const auto reseeded = evaluate(pusht(), protocol, other, o);
+    double     moved    = 0;
+    for (std::size_t i = 0; i < whole.episodes.size(); ++i)
+      moved = std::max(moved, std::fabs(reseeded.episodes[i].score - whole.episodes[i].score));
+    EXPECT_GT(moved, 1e-3) << regime;
   }
 }
 
