@@ -94,8 +94,11 @@ void Communicator::ordered_sum(std::span<const float> mine, int shards_here, std
   const auto ranks = static_cast<std::size_t>(size_);
   LOOM_CHECK(n * k <= static_cast<std::size_t>(INT_MAX), "ordered_sum: {} x {} floats is past MPI's int counts", k, n);
   auto seg_lo = [&](std::size_t q) { return n * q / ranks; };
+  // Buffers kept across calls (a step's gradients each time): fresh ones cost more than the
+  // transfer, zero-filled page by page (measured: 4x slower training of the small U-Net).
+  thread_local std::vector<float> send, recv, mine_sum;
   // Send: for each owner q, this rank's k shards' segment q, shard after shard.
-  std::vector<float> send(k * n);
+  send.resize(k * n);
   std::vector<int>   send_counts(ranks), send_displs(ranks), recv_counts(ranks), recv_displs(ranks);
   std::size_t        at = 0;
   for (std::size_t q = 0; q < ranks; ++q) {
@@ -107,14 +110,14 @@ void Communicator::ordered_sum(std::span<const float> mine, int shards_here, std
   // Receive: every rank's k shards of my segment, in rank order, so shard s = p k + j is block s.
   const auto        me  = static_cast<std::size_t>(rank_);
   const std::size_t mlo = seg_lo(me), mlen = seg_lo(me + 1) - mlo;
-  std::vector<float> recv(ranks * k * mlen);
+  recv.resize(ranks * k * mlen);
   for (std::size_t p = 0; p < ranks; ++p) {
     recv_counts[p] = static_cast<int>(k * mlen);
     recv_displs[p] = static_cast<int>(p * k * mlen);
   }
   MPI_Alltoallv(send.data(), send_counts.data(), send_displs.data(), MPI_FLOAT, recv.data(), recv_counts.data(),
                 recv_displs.data(), MPI_FLOAT, MPI_COMM_WORLD);
-  std::vector<float> mine_sum(mlen);
+  mine_sum.resize(mlen);
   if (mlen > 0) sum_shards(recv, ranks * k, mlen, mlen, mine_sum);
   // Every owner's summed segment to every rank.
   std::vector<int> counts(ranks), displs(ranks);
