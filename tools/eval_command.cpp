@@ -205,10 +205,12 @@ void run_eval(const EvalOptions& opts) {
                      opts.dataset);
       done = runtime::evaluate_expert(task, protocol, cfg);
     } else {
-      policy.emplace(opts.checkpoint, static_cast<int>(part.count), runtime::max_threads());
-      if (!o.sampler.empty() || o.inference_steps > 0)
-        policy->set_sampler(o.sampler.empty() ? policy->config().sampler : o.sampler,
-                            o.inference_steps > 0 ? o.inference_steps : policy->config().num_inference_steps);
+      if (!policy || policy->batch() != static_cast<int>(part.count)) {  // shards of one size share one runner
+        policy.emplace(opts.checkpoint, static_cast<int>(part.count), runtime::max_threads());
+        if (!o.sampler.empty() || o.inference_steps > 0)
+          policy->set_sampler(o.sampler.empty() ? policy->config().sampler : o.sampler,
+                              o.inference_steps > 0 ? o.inference_steps : policy->config().num_inference_steps);
+      }
       if (j == 0)
         spdlog::info("evaluating {} (step {}) on {} episodes{}, {} {} steps", opts.checkpoint, policy->train_step(), n,
                      shards > 1 ? fmt::format(" in {} shards", shards) : "", policy->config().sampler,
